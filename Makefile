@@ -1,0 +1,33 @@
+# One-command set-up: every target creates/uses the local virtual environment in .venv.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+# torch is pinned first so that pip does not pull a multi-GB CUDA build on CPU machines; override freely.
+TORCH_SPEC ?= torch==2.13.0
+OUT ?= runs/demo
+
+.PHONY: venv demo test test-all bench clean
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q "$(TORCH_SPEC)" || $(PY) -m pip install -q torch
+	$(PY) -m pip install -q -e ".[dev,ray]"
+	touch $@
+
+venv: $(VENV)/.installed
+
+demo: venv
+	$(VENV)/bin/asscg demo --benchmark synthetic --out $(OUT)
+
+test: venv
+	$(PY) -m pytest -q
+
+test-all: venv
+	$(PY) -m pytest -q -m ""
+
+bench: venv
+	$(PY) bench/gate_latency.py --quick --out runs/bench/gate_latency.json
+
+clean:
+	rm -rf $(VENV) runs

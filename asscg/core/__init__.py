@@ -1,0 +1,1 @@
+"""Architecture-agnostic gate library. Nothing in ``asscg.core`` knows about driving."""

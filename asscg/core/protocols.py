@@ -1,0 +1,344 @@
+"""The adapter contract: what the gate library assumes of a fast-slow planner and its benchmark.
+
+The gate only assumes a fast branch, an optional slow branch and a cached guidance representation. Everything
+that crosses the boundary between an adapter and the core is a frozen dataclass that validates itself in
+``__post_init__`` and names the offending adapter and field in its error.
+
+Closed loop (``ClosedLoopBenchmark`` + ``ClosedLoopAdapter``), per frame t:
+
+1. ``tokens = adapter.encode(obs)`` -- the fast planner's encoder output, shared by the gate and the fast decoder;
+2. ``cues = adapter.cues(obs, tokens)`` -- optional extra gate inputs and scalar signals;
+3. the gate proposes an action; the guidance buffer resolves it (frame 0 is forced to QUERY);
+4. on QUERY only: ``guidance = adapter.query_slow(obs, tokens)`` (expensive; skipped on CACHE/DROP);
+5. ``plan = adapter.plan_fast(obs, tokens, latent_or_None)`` -- ``None`` is the null vector (DROP);
+6. ``outcome = benchmark.step(plan)``; after the last frame ``benchmark.score(episode)``.
+
+One shot (``OneShotBenchmark`` + ``OneShotAdapter``), per scene: the fast branch always runs (it feeds the
+gate); the slow branch runs only when the gate picks it; the chosen trajectory is scored once.
+
+Latency is measured in one place, the runner, with ``time.perf_counter``, including failed calls.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Protocol, Sequence, runtime_checkable
+
+import numpy as np
+
+
+class ContractError(ValueError):
+    """An adapter or benchmark returned an object that breaks the contract."""
+
+
+def _check_array(value: Any, *, name: str, source: str, ndim: int, dtype=np.float32, finite: bool = True) -> np.ndarray:
+    where = f"{source or 'adapter'}: {name}"
+    try:
+        arr = np.asarray(value)
+    except Exception as exc:  # pragma: no cover - defensive
+        raise ContractError(f"{where} is not array-like ({exc})") from None
+    if arr.ndim != ndim:
+        raise ContractError(f"{where} must have {ndim} dimensions, got shape {arr.shape}")
+    if dtype is bool:
+        if arr.dtype != np.bool_:
+            raise ContractError(f"{where} must be boolean, got dtype {arr.dtype}")
+    else:
+        if not np.issubdtype(arr.dtype, np.number):
+            raise ContractError(f"{where} must be numeric, got dtype {arr.dtype}")
+        arr = arr.astype(dtype, copy=False)
+        if finite and not np.all(np.isfinite(arr)):
+            raise ContractError(f"{where} contains NaN or inf")
+    return arr
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One evaluable scene.
+
+    Attributes:
+        scene_id: stable identifier, unique within a benchmark.
+        scenario_type: the scene's category (per-type tables group by it).
+        seed: generator seed [int].
+        split: the split it was listed in.
+        meta: free-form, JSON-serialisable extras (e.g. generator version).
+    """
+
+    scene_id: str
+    scenario_type: str
+    seed: int
+    split: str = ""
+    meta: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class SceneTokens:
+    """The fast planner's encoder output at one frame.
+
+    Attributes:
+        tokens: [N, D] float32 token features.
+        mask: [N] bool, True where a token is valid. At least one token must be valid.
+        source: adapter name, used in error messages.
+    """
+
+    tokens: np.ndarray
+    mask: np.ndarray
+    source: str = ""
+
+    def __post_init__(self):
+        tokens = _check_array(self.tokens, name="SceneTokens.tokens", source=self.source, ndim=2)
+        mask = _check_array(self.mask, name="SceneTokens.mask", source=self.source, ndim=1, dtype=bool)
+        if mask.shape[0] != tokens.shape[0]:
+            raise ContractError(
+                f"{self.source or 'adapter'}: SceneTokens.mask has {mask.shape[0]} entries for {tokens.shape[0]} tokens"
+            )
+        if not mask.any():
+            raise ContractError(f"{self.source or 'adapter'}: SceneTokens.mask has no valid token")
+        object.__setattr__(self, "tokens", tokens)
+        object.__setattr__(self, "mask", mask)
+
+
+@dataclass(frozen=True)
+class Guidance:
+    """What one slow-planner query returns.
+
+    Attributes:
+        latent: [G] float32 guidance latent (fixed size per adapter).
+        intent: optional human-readable intent ("keep lane, slow to 5 m/s").
+        compute_s: the slow planner's own measured compute time [s] (the runner measures wall time separately).
+        source: adapter name, used in error messages.
+    """
+
+    latent: np.ndarray
+    intent: str = ""
+    compute_s: float = 0.0
+    source: str = ""
+
+    def __post_init__(self):
+        latent = _check_array(self.latent, name="Guidance.latent", source=self.source, ndim=1)
+        object.__setattr__(self, "latent", latent)
+        if not np.isfinite(self.compute_s) or self.compute_s < 0:
+            raise ContractError(f"{self.source or 'adapter'}: Guidance.compute_s must be finite and >= 0")
+
+
+@dataclass(frozen=True)
+class GateCues:
+    """Adapter-provided extra gate inputs.
+
+    Attributes:
+        vector: [C] float32 cue vector appended to the gate's features (size 0 when the adapter has none).
+        signals: named scalars for hand-designed policies, e.g. ``"difficulty"`` and ``"uncertainty"``.
+    """
+
+    vector: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.float32))
+    signals: Mapping[str, float] = field(default_factory=dict)
+    source: str = ""
+
+    def __post_init__(self):
+        vec = _check_array(self.vector, name="GateCues.vector", source=self.source, ndim=1)
+        object.__setattr__(self, "vector", vec)
+        for key, value in self.signals.items():
+            if not np.isfinite(value):
+                raise ContractError(f"{self.source or 'adapter'}: GateCues.signals[{key!r}] is not finite")
+
+
+@dataclass(frozen=True)
+class StepOutcome:
+    """Result of advancing a closed-loop world by one frame.
+
+    Attributes:
+        observation: what planners see at the next frame (adapter-specific, frozen).
+        done: True after the last frame.
+        components: running per-frame metric values (the RL reward shaping reads these).
+        info: free-form extras.
+    """
+
+    observation: Any
+    done: bool
+    components: Mapping[str, float] = field(default_factory=dict)
+    info: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ScoreBreakdown:
+    """A scene's score on the benchmark's 0-100 scale (higher is better) with its components."""
+
+    score: float
+    components: Mapping[str, float] = field(default_factory=dict)
+    failed: bool = False
+    reason: str = ""
+
+    def __post_init__(self):
+        if not np.isfinite(self.score) or not (-1e-6 <= self.score <= 100 + 1e-6):
+            raise ContractError(f"ScoreBreakdown.score must lie in [0, 100], got {self.score}")
+
+
+@dataclass(frozen=True)
+class ShapingTerms:
+    """Inputs of potential-based reward shaping for one episode (see ``asscg.core.rewards``).
+
+    Attributes:
+        potentials: [T+1] potential Phi_t before each frame and after the last one, in score units / 100.
+        terminal: settlement added to the last step's reward (score units / 100).
+    """
+
+    potentials: np.ndarray
+    terminal: float = 0.0
+
+    def __post_init__(self):
+        object.__setattr__(
+            self, "potentials", _check_array(self.potentials, name="ShapingTerms.potentials", source="", ndim=1)
+        )
+
+
+@dataclass(frozen=True)
+class GateInput:
+    """Everything a gate policy may read at one frame.
+
+    Attributes:
+        frame: frame index t (0-based).
+        tokens: the frame's scene tokens.
+        buffer_latent: [G] the buffer's latent b_ref before this frame's action (the null vector when empty).
+        buffer_empty: True before the first successful write.
+        dt: frames since the last QUERY that wrote the buffer (0 when empty).
+        cues: adapter cues.
+        privileged: benchmark-internal state, passed only to policies with ``privileged = True``.
+    """
+
+    frame: int
+    tokens: SceneTokens
+    buffer_latent: np.ndarray
+    buffer_empty: bool
+    dt: int
+    cues: GateCues
+    privileged: Mapping[str, Any] | None = None
+
+
+@dataclass(frozen=True)
+class Decision:
+    """A gate policy's choice, with the sampling record RL needs.
+
+    Attributes:
+        action: proposed action id in the policy's action space.
+        log_prob: log-probability of ``action`` under the distribution it was drawn from (behaviour policy).
+        probs: the full distribution it was drawn from.
+        extras: e.g. ``h_norm``, ``temperature``, ``epsilon`` of the behaviour policy.
+    """
+
+    action: int
+    log_prob: float = 0.0
+    probs: tuple[float, ...] = ()
+    extras: Mapping[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class EpisodeContext:
+    """What a policy learns at ``reset``: the scene, the rollout seed and the episode length [frames]."""
+
+    scenario: Scenario
+    seed: int
+    n_frames: int
+
+
+@runtime_checkable
+class GatePolicy(Protocol):
+    """A gate: reset once per episode, then one ``act`` per frame.
+
+    Attributes:
+        name: row name in result tables.
+        learned: True for trained gates.
+        privileged: True if the policy reads ``GateInput.privileged`` (an oracle); such rows are upper bounds.
+    """
+
+    name: str
+    learned: bool
+    privileged: bool
+
+    def reset(self, context: EpisodeContext) -> None: ...
+
+    def act(self, inp: GateInput) -> Decision: ...
+
+
+@runtime_checkable
+class ClosedLoopAdapter(Protocol):
+    """A fast-slow planner for a closed-loop benchmark.
+
+    Attributes:
+        name: registry name, used in error messages.
+        token_dim: D of ``SceneTokens.tokens``.
+        guidance_dim: G of ``Guidance.latent``.
+        cue_dim: C of ``GateCues.vector`` (0 if none).
+    """
+
+    name: str
+    token_dim: int
+    guidance_dim: int
+    cue_dim: int
+
+    def reset(self, scenario: Scenario) -> None:
+        """Clear per-episode state (histories, caches)."""
+
+    def encode(self, observation: Any) -> SceneTokens:
+        """The fast planner's encoder; runs once per frame and is shared by the gate and the fast decoder."""
+
+    def cues(self, observation: Any, tokens: SceneTokens) -> GateCues:
+        """Extra gate inputs at this frame (before the gate decides)."""
+
+    def query_slow(self, observation: Any, tokens: SceneTokens) -> Guidance:
+        """Run the slow planner. Expensive: called only on QUERY frames."""
+
+    def plan_fast(self, observation: Any, tokens: SceneTokens, guidance: np.ndarray | None) -> Any:
+        """Run the fast decoder with the buffered guidance latent, or ``None`` for the null vector (DROP)."""
+
+
+@runtime_checkable
+class ClosedLoopBenchmark(Protocol):
+    """A closed-loop world with its scenes and score.
+
+    Attributes:
+        name: registry name.
+        n_frames: frames per episode.
+    """
+
+    name: str
+    n_frames: int
+
+    def scenarios(self, split: str) -> Sequence[Scenario]:
+        """The scenes of a split, in a stable order."""
+
+    def reset(self, scenario: Scenario, seed: int) -> Any:
+        """Start an episode; returns the first observation."""
+
+    def step(self, plan: Any) -> StepOutcome:
+        """Advance one frame under the fast planner's plan."""
+
+    def score(self, episode: "Any") -> ScoreBreakdown:
+        """Score the episode just run (the benchmark may use the states it recorded itself)."""
+
+    def shaping(self, components: Sequence[Mapping[str, float]]) -> ShapingTerms:
+        """Potentials and terminal settlement for reward shaping, from the per-frame components."""
+
+
+@runtime_checkable
+class OneShotAdapter(Protocol):
+    """A fast branch and a slow branch that each produce one trajectory per scene."""
+
+    name: str
+    token_dim: int
+    cue_dim: int
+
+    def run_fast(self, scene: Any) -> tuple[Any, SceneTokens, GateCues]:
+        """Run the fast branch: (trajectory, tokens for the gate, cues such as a trajectory embedding)."""
+
+    def run_slow(self, scene: Any) -> Any:
+        """Run the slow branch (only when the gate picks it)."""
+
+
+@runtime_checkable
+class OneShotBenchmark(Protocol):
+    name: str
+
+    def scenes(self, split: str) -> Sequence[Scenario]: ...
+
+    def load(self, scenario: Scenario) -> Any: ...
+
+    def score(self, scene: Any, trajectory: Any) -> ScoreBreakdown: ...
