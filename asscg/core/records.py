@@ -96,3 +96,97 @@ class EpisodeRecord:
     @property
     def failed(self) -> bool:
         return bool(self.result.failed)
+
+
+@dataclass
+class EpisodeArrays:
+    """An episode as dense arrays: the form rollout logs store and training reads.
+
+    Shapes use T frames, N tokens, D token features, G guidance latent, C cue features.
+
+    Attributes:
+        tokens: [T, N, D] float32 scene tokens (stored as float16 on disk).
+        mask: [T, N] bool valid-token mask.
+        buffer: [T, G] float32 buffer latent b_ref before each frame's action.
+        dt: [T] int32 frames since the last buffer write (0 when empty).
+        cues: [T, C] float32 adapter cues.
+        action: [T] int64 applied actions.
+        proposed: [T] int64 the gate's proposed actions (what the behaviour policy sampled).
+        forced: [T] bool, True where the buffer's rules overrode the proposal (excluded from losses).
+        log_prob: [T] float32 behaviour log-probability of ``proposed``.
+        h_norm, temperature, epsilon: [T] float32 behaviour-policy record.
+        components: name -> [T] float32 running metric values.
+        potentials: [T+1] float32 shaping potentials Phi_t; ``terminal`` the settlement (score / 100 units).
+        score: the episode's benchmark score [0-100]; ``failed`` and ``score_components`` as in the result.
+    """
+
+    episode_id: str
+    scene_id: str
+    scenario_type: str
+    split: str
+    policy: str
+    rollout: int
+    seed: int
+    score: float
+    failed: bool
+    tokens: np.ndarray
+    mask: np.ndarray
+    buffer: np.ndarray
+    dt: np.ndarray
+    cues: np.ndarray
+    action: np.ndarray
+    proposed: np.ndarray
+    forced: np.ndarray
+    log_prob: np.ndarray
+    h_norm: np.ndarray
+    temperature: np.ndarray
+    epsilon: np.ndarray
+    components: dict[str, np.ndarray] = field(default_factory=dict)
+    potentials: np.ndarray = field(default_factory=lambda: np.zeros(1, dtype=np.float32))
+    terminal: float = 0.0
+    score_components: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.action.shape[0])
+
+    @classmethod
+    def from_record(cls, ep: EpisodeRecord, potentials: np.ndarray | None = None, terminal: float = 0.0):
+        """Pack an ``EpisodeRecord`` whose frames kept their gate features (``keep_features=True``)."""
+        frames = ep.frames
+        if not frames:
+            raise ValueError(f"episode {ep.episode_id} has no frames")
+        if frames[0].tokens is None:
+            raise ValueError(f"episode {ep.episode_id} was run without keep_features; no gate inputs to pack")
+        names = sorted({k for f in frames for k in f.components})
+        comps = {k: np.array([f.components.get(k, np.nan) for f in frames], dtype=np.float32) for k in names}
+        cue_dim = 0 if frames[0].cues is None else int(np.asarray(frames[0].cues).shape[0])
+        return cls(
+            episode_id=ep.episode_id,
+            scene_id=ep.scene_id,
+            scenario_type=ep.scenario_type,
+            split=ep.split,
+            policy=ep.policy,
+            rollout=ep.rollout,
+            seed=ep.seed,
+            score=float(ep.result.score),
+            failed=bool(ep.result.failed),
+            tokens=np.stack([f.tokens for f in frames]).astype(np.float32),
+            mask=np.stack([f.mask for f in frames]).astype(bool),
+            buffer=np.stack([f.buffer_latent for f in frames]).astype(np.float32),
+            dt=np.array([f.dt for f in frames], dtype=np.int32),
+            cues=np.stack([f.cues if f.cues is not None else np.zeros(0, np.float32) for f in frames])
+            .astype(np.float32)
+            .reshape(len(frames), cue_dim),
+            action=np.array([f.action for f in frames], dtype=np.int64),
+            proposed=np.array([f.proposed for f in frames], dtype=np.int64),
+            forced=np.array([bool(f.forced) for f in frames], dtype=bool),
+            log_prob=np.array([f.log_prob for f in frames], dtype=np.float32),
+            h_norm=np.array([f.h_norm for f in frames], dtype=np.float32),
+            temperature=np.array([f.temperature for f in frames], dtype=np.float32),
+            epsilon=np.array([f.epsilon for f in frames], dtype=np.float32),
+            components=comps,
+            potentials=np.zeros(len(frames) + 1, np.float32) if potentials is None else np.asarray(potentials, np.float32),
+            terminal=float(terminal),
+            score_components=dict(ep.result.components),
+        )
