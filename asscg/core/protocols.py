@@ -160,12 +160,23 @@ class StepOutcome:
 
 @dataclass(frozen=True)
 class ScoreBreakdown:
-    """A scene's score on the benchmark's 0-100 scale (higher is better) with its components."""
+    """A scene's score on the benchmark's 0-100 scale (higher is better) with its components.
+
+    Attributes:
+        score: the scene score in [0, 100].
+        components: episode-level metric values (e.g. ``{"ttc": 1.0, "ep": 0.83, ...}``).
+        failed: True when the episode could not be completed; it scores 0 and still counts in means.
+        reason: why it failed.
+        per_frame: optional running per-frame metric values, name -> [T] array (value of the metric over the
+            frames up to t). Benchmarks that compute them at scoring time return them here; the runner copies
+            them into the frame records, where reward shaping reads them.
+    """
 
     score: float
     components: Mapping[str, float] = field(default_factory=dict)
     failed: bool = False
     reason: str = ""
+    per_frame: Mapping[str, np.ndarray] = field(default_factory=dict)
 
     def __post_init__(self):
         if not np.isfinite(self.score) or not (-1e-6 <= self.score <= 100 + 1e-6):
