@@ -1,0 +1,203 @@
+"""Versioned scene manifests (``configs/nuplan_like/manifests/{train,val,hard20}.json``) and their builders.
+
+Format::
+
+    {"benchmark": "nuplan_like", "generator_version": "nl-1", "split": "train",
+     "scenes": [{"scene_id": "changing_lane/0", "scenario_type": "changing_lane", "seed": 0}, ...],
+     ... optional extras: "pool_per_type", "keep_per_type", "selected_by", "note"}
+
+Loading a manifest whose ``generator_version`` differs from the code's raises :class:`ManifestError` (the seeds
+would describe other scenes). Seeds: train 0.., val 10000.., hard20 pool 20000...
+
+Build (from the repository root)::
+
+    .venv/bin/python -m asscg.adapters.nuplan_like.splits train --per-type 60
+    .venv/bin/python -m asscg.adapters.nuplan_like.splits val --per-type 20
+    .venv/bin/python -m asscg.adapters.nuplan_like.splits hard20 --pool 60 --keep 20 --workers 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Sequence
+
+from asscg.core.protocols import Scenario
+
+from .scenarios import GENERATOR_VERSION, SCENARIO_TYPES, UnknownScenarioType, check_type
+
+BENCHMARK = "nuplan_like"
+SPLIT_SEED_BASE = {"train": 0, "val": 10_000, "hard20": 20_000}
+DEFAULT_MANIFEST_DIR = Path(__file__).resolve().parents[3] / "configs" / "nuplan_like" / "manifests"
+
+
+class ManifestError(ValueError):
+    """A manifest is missing, malformed, for another benchmark, or for another generator version."""
+
+
+def manifest_path(split_or_path: str, manifest_dir: str | os.PathLike | None = None) -> Path:
+    p = Path(split_or_path)
+    if p.suffix == ".json" or p.exists():
+        return p
+    return Path(manifest_dir or DEFAULT_MANIFEST_DIR) / f"{split_or_path}.json"
+
+
+def load_manifest(split_or_path: str, max_per_type: int | None = None,
+                  manifest_dir: str | os.PathLike | None = None) -> list[Scenario]:
+    """Scenarios of a split name ("train", "val", "hard20") or a manifest file, in file order.
+
+    Args:
+        max_per_type: keep the first N scenes of each type (quick runs).
+    """
+    path = manifest_path(split_or_path, manifest_dir)
+    where = f"manifest {path}"
+    if not path.is_file():
+        raise ManifestError(f"{where}: file not found (split names: train, val, hard20, or a .json path)")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ManifestError(f"{where}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise ManifestError(f"{where}: top level must be an object")
+    for key, kind in (("benchmark", str), ("generator_version", str), ("split", str), ("scenes", list)):
+        if key not in data:
+            raise ManifestError(f"{where}: missing field {key!r}")
+        if not isinstance(data[key], kind):
+            raise ManifestError(f"{where}: field {key!r} must be a {kind.__name__}, got {type(data[key]).__name__}")
+    if data["benchmark"] != BENCHMARK:
+        raise ManifestError(f"{where}: field 'benchmark' is {data['benchmark']!r}, expected {BENCHMARK!r}")
+    if data["generator_version"] != GENERATOR_VERSION:
+        raise ManifestError(
+            f"{where}: generator_version {data['generator_version']!r} differs from the code's "
+            f"{GENERATOR_VERSION!r}: its seeds describe other scenes; rebuild it with "
+            f"`python -m asscg.adapters.nuplan_like.splits {data['split']}`")
+    if max_per_type is not None and (not isinstance(max_per_type, int) or max_per_type < 1):
+        raise ManifestError(f"{where}: max_per_type must be a positive int, got {max_per_type!r}")
+    out, per_type, seen = [], {}, set()
+    for i, scene in enumerate(data["scenes"]):
+        fld = f"{where}: scenes[{i}]"
+        if not isinstance(scene, dict):
+            raise ManifestError(f"{fld} must be an object")
+        for key, kind in (("scene_id", str), ("scenario_type", str), ("seed", int)):
+            if key not in scene:
+                raise ManifestError(f"{fld}: missing field {key!r}")
+            if not isinstance(scene[key], kind) or isinstance(scene[key], bool):
+                raise ManifestError(f"{fld}.{key} must be a {kind.__name__}, got {scene[key]!r}")
+        if scene["seed"] < 0:
+            raise ManifestError(f"{fld}.seed must be >= 0, got {scene['seed']}")
+        try:
+            check_type(scene["scenario_type"], where=f"{fld}.scenario_type")
+        except UnknownScenarioType as exc:
+            raise ManifestError(str(exc)) from None
+        if scene["scene_id"] in seen:
+            raise ManifestError(f"{fld}.scene_id {scene['scene_id']!r} is duplicated")
+        seen.add(scene["scene_id"])
+        n = per_type.get(scene["scenario_type"], 0)
+        if max_per_type is not None and n >= max_per_type:
+            continue
+        per_type[scene["scenario_type"]] = n + 1
+        out.append(Scenario(scene["scene_id"], scene["scenario_type"], int(scene["seed"]), data["split"],
+                            {"generator_version": GENERATOR_VERSION}))
+    return out
+
+
+def seeds_split(n_per_type: int, base: int = 0, types: Sequence[str] = SCENARIO_TYPES, split: str = "seeds",
+                max_per_type: int | None = None) -> list[Scenario]:
+    n = min(n_per_type, max_per_type) if max_per_type else n_per_type
+    return [Scenario(f"{t}/{base + i}", t, base + i, split, {"generator_version": GENERATOR_VERSION})
+            for t in types for i in range(n)]
+
+
+def write_manifest(path: str | os.PathLike, split: str, scenes: Sequence[Scenario], **extra) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = {"benchmark": BENCHMARK, "generator_version": GENERATOR_VERSION, "split": split, **extra,
+            "scenes": [{"scene_id": s.scene_id, "scenario_type": s.scenario_type, "seed": int(s.seed)} for s in scenes]}
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, indent=1) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+def build_split(split: str, per_type: int, out_dir: str | os.PathLike | None = None) -> Path:
+    """``train`` / ``val``: the first ``per_type`` seeds of each type from the split's seed base."""
+    scenes = seeds_split(per_type, SPLIT_SEED_BASE[split], split=split)
+    return write_manifest(Path(out_dir or DEFAULT_MANIFEST_DIR) / f"{split}.json", split, scenes,
+                          per_type=per_type)
+
+
+def evaluate_scene(scenario_type: str, seed: int, planner: str = "idm", cache_dir: str | None = None) -> dict:
+    """Run one planner on one scene (computing/caching the expert rollout) and return its score row."""
+    from .benchmark import NuplanLikeBenchmark
+    from .planners import PlannerAdapter, make_planner
+
+    bench = NuplanLikeBenchmark(cache_dir=cache_dir)
+    sc = Scenario(f"{scenario_type}/{seed}", scenario_type, int(seed), "pool")
+    p = make_planner(planner)
+    adapter = PlannerAdapter(p, bench.privileged_state)
+    obs = bench.reset(sc, 0)
+    adapter.reset(sc)
+    done = False
+    while not done:
+        out = bench.step(adapter.plan_fast(obs, adapter.encode(obs), None))
+        obs, done = out.observation, out.done
+    result = bench.score()
+    rec = bench.expert_record(sc)
+    return {"scenario_type": scenario_type, "seed": int(seed), "score": float(result.score),
+            "components": dict(result.components), "rejected": rec.rejected}
+
+
+def _evaluate_star(args):
+    return evaluate_scene(*args)
+
+
+def build_hard20(pool_per_type: int = 60, keep: int = 20, planner: str = "idm", workers: int = 2,
+                 out_dir: str | os.PathLike | None = None, cache_dir: str | None = None,
+                 types: Sequence[str] = SCENARIO_TYPES, progress: bool = True) -> Path:
+    """Per type, the ``keep`` lowest-``planner``-score scenes of the seeded pool ``20000 .. 20000+pool-1``
+    (ties broken by seed), written to ``hard20.json`` with ``pool_per_type`` recorded."""
+    if keep > pool_per_type:
+        raise ValueError(f"keep ({keep}) must not exceed pool_per_type ({pool_per_type})")
+    base = SPLIT_SEED_BASE["hard20"]
+    jobs = [(t, base + i, planner, cache_dir) for t in types for i in range(pool_per_type)]
+    rows, t0 = [], time.time()
+    try:
+        from asscg.core.executor import make_executor  # noqa: F401 -- optional core executor
+    except Exception:
+        pass
+    with ProcessPoolExecutor(max_workers=workers) as ex:
+        for k, row in enumerate(ex.map(_evaluate_star, jobs, chunksize=1)):
+            rows.append(row)
+            if progress and (k + 1) % 10 == 0:
+                print(f"hard20 pool: {k + 1}/{len(jobs)} scenes, {time.time() - t0:.0f} s", flush=True)
+    chosen = []
+    for t in types:
+        mine = sorted((r for r in rows if r["scenario_type"] == t), key=lambda r: (r["score"], r["seed"]))[:keep]
+        chosen += [Scenario(f"{t}/{r['seed']}", t, r["seed"], "hard20") for r in sorted(mine, key=lambda r: r["seed"])]
+    scores = {f"{r['scenario_type']}/{r['seed']}": round(r["score"], 3) for r in rows}
+    return write_manifest(Path(out_dir or DEFAULT_MANIFEST_DIR) / "hard20.json", "hard20", chosen,
+                          pool_per_type=pool_per_type, keep_per_type=keep, selected_by=planner,
+                          pool_scores=scores, build_seconds=round(time.time() - t0, 1))
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m asscg.adapters.nuplan_like.splits")
+    ap.add_argument("split", choices=["train", "val", "hard20"])
+    ap.add_argument("--per-type", type=int, default=60)
+    ap.add_argument("--pool", type=int, default=60)
+    ap.add_argument("--keep", type=int, default=20)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out-dir", default=None)
+    args = ap.parse_args(argv)
+    if args.split == "hard20":
+        print(build_hard20(args.pool, args.keep, workers=args.workers, out_dir=args.out_dir))
+    else:
+        print(build_split(args.split, args.per_type, args.out_dir))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,256 @@
+"""The ``asscg`` command line: thin wrappers that parse a config + overrides and call library functions.
+
+Every command takes ``--config FILE`` (default: the benchmark's quick preset ``configs/<benchmark>/quick.yaml``),
+``--out DIR`` and trailing ``key=value`` overrides (``rl.lambda_call=0.01 train.seeds=[0,1,2]``), and writes the
+resolved config into ``DIR/config.yaml``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any, Optional
+
+import typer
+
+from .core.config import ConfigError, load_config
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Learned Query/Cache/Drop gating of a slow planner: collect, train, evaluate, compare.")
+log = logging.getLogger("asscg")
+
+CONFIG_OPT = typer.Option(None, "--config", "-c", help="YAML config; default configs/<benchmark>/quick.yaml")
+OUT_OPT = typer.Option(..., "--out", "-o", help="output directory")
+BENCH_OPT = typer.Option(None, "--benchmark", "-b", help="benchmark name or plug-in spec (overrides the config)")
+EXEC_OPT = typer.Option(None, "--executor", help="local | ray | serial")
+THREADS_OPT = typer.Option(1, "--threads", help="torch threads in this process (workers always use 1)")
+OVERRIDES = typer.Argument(None, help="key=value config overrides")
+
+
+def _fail(message: str) -> None:
+    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
+    raise typer.Exit(2)
+
+
+def _default_config(benchmark: str | None) -> Path | None:
+    if benchmark is None:
+        return None
+    path = Path("configs") / benchmark / "quick.yaml"
+    return path if path.is_file() else None
+
+
+def _pipeline_config(config: Optional[Path], benchmark: Optional[str], executor: Optional[str],
+                     overrides: Optional[list[str]], extra: Optional[list[str]] = None):
+    from .core.pipeline import PipelineConfig
+
+    overrides = list(overrides or []) + list(extra or [])
+    if benchmark:
+        overrides.insert(0, f"benchmark.name={benchmark}")
+    if executor:
+        overrides.append(f"executor={executor}")
+    path = config or _default_config(benchmark)
+    try:
+        return load_config(PipelineConfig, path, overrides)
+    except ConfigError as exc:
+        _fail(str(exc))
+
+
+def _setup(threads: int) -> None:
+    import torch
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
+    torch.set_num_threads(max(1, threads))
+
+
+def _run(cfg, out: Path):
+    from .core.pipeline import Run
+
+    try:
+        return Run(cfg, out)
+    except (KeyError, ValueError) as exc:
+        _fail(str(exc))
+
+
+@app.command("list")
+def list_cmd(kind: str = typer.Argument("all", help="benchmarks | adapters | policies | backbones | all")):
+    """List registered plug-ins."""
+    from .core.backbones import BACKBONES
+    from .core.registry import ADAPTERS, BENCHMARKS, POLICIES
+
+    tables = {"benchmarks": BENCHMARKS.names(), "adapters": ADAPTERS.names(), "policies": POLICIES.names(),
+              "backbones": sorted(BACKBONES)}
+    if kind != "all" and kind not in tables:
+        _fail(f"unknown kind {kind!r}; choose from {', '.join(tables)} or all")
+    for name, entries in tables.items():
+        if kind in ("all", name):
+            typer.echo(f"{name}: {', '.join(entries) or '(none)'}")
+
+
+@app.command()
+def collect(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benchmark: Optional[str] = BENCH_OPT,
+            executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT, overrides: Optional[list[str]] = OVERRIDES):
+    """Roll every training scene out under each fixed stride and Never (the SFT label source); resumable."""
+    from .core.pipeline import collect_schedules
+
+    cfg = _pipeline_config(config, benchmark, executor, overrides)
+    _setup(threads)
+    run = _run(cfg, out)
+    try:
+        episodes = collect_schedules(run)
+    finally:
+        run.close()
+    typer.echo(f"{len(episodes)} schedule episodes in {out / 'logs' / 'schedules'}")
+
+
+@app.command("train-sft")
+def train_sft_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benchmark: Optional[str] = BENCH_OPT,
+                  executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT,
+                  overrides: Optional[list[str]] = OVERRIDES):
+    """SFT of one gate per training seed on the best fixed schedule of each scene (collects it if missing)."""
+    from .core.pipeline import collect_schedules, train_sft_stage
+
+    cfg = _pipeline_config(config, benchmark, executor, overrides)
+    _setup(threads)
+    run = _run(cfg, out)
+    try:
+        schedules = collect_schedules(run)
+        for seed in cfg.train.seeds:
+            typer.echo(f"sft seed {seed}: {train_sft_stage(run, schedules, seed)}")
+    finally:
+        run.close()
+
+
+@app.command("train-rl")
+def train_rl_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benchmark: Optional[str] = BENCH_OPT,
+                 executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT,
+                 overrides: Optional[list[str]] = OVERRIDES):
+    """Rounds of behaviour rollouts + offline RL from the SFT gates (``algo=grpo|ppo``, default: train.algos)."""
+    from .core.pipeline import collect_schedules, train_rl_stage, train_sft_stage
+
+    algo = None
+    rest = []
+    for item in overrides or []:
+        if item.startswith("algo="):
+            algo = item.split("=", 1)[1]
+        else:
+            rest.append(item)
+    cfg = _pipeline_config(config, benchmark, executor, rest)
+    algos = [algo] if algo else list(cfg.train.algos)
+    for a in algos:
+        if a not in ("grpo", "ppo"):
+            _fail(f"algo must be grpo or ppo, got {a!r}")
+    _setup(threads)
+    run = _run(cfg, out)
+    try:
+        schedules = None
+        for seed in cfg.train.seeds:
+            if not run.ckpt("sft", seed).with_suffix(".json").exists():
+                schedules = schedules or collect_schedules(run)
+                train_sft_stage(run, schedules, seed)
+            for a in algos:
+                typer.echo(f"{a} seed {seed}: {train_rl_stage(run, a, seed)}")
+    finally:
+        run.close()
+
+
+@app.command("eval")
+def eval_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benchmark: Optional[str] = BENCH_OPT,
+             executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT,
+             split: Optional[str] = typer.Option(None, "--split", help="evaluation split"),
+             policy: Optional[str] = typer.Option(None, "--policy", help="comma-separated policy rows"),
+             learned: Optional[str] = typer.Option(None, "--learned", help="comma-separated learned rows ('' = none)"),
+             planner: Optional[str] = typer.Option(None, "--planner", help="comma-separated reference planners"),
+             max_per_type: Optional[int] = typer.Option(None, "--max-per-type", help="first N scenes per type"),
+             manifest: Optional[Path] = typer.Option(None, "--manifest", help="scene manifest (benchmark format)"),
+             models: Optional[Path] = typer.Option(None, "--models", help="run dir whose models/ to evaluate"),
+             overrides: Optional[list[str]] = OVERRIDES):
+    """Evaluate policy rows (and trained gates found in the run dir) into ``OUT/results.json``."""
+    from .core.pipeline import evaluate
+    from .core.report import plot_score_vs_compute, print_results
+
+    extra = []
+    if max_per_type is not None:
+        extra.append(f"eval.max_per_type={max_per_type}")
+    if manifest is not None:
+        extra.append(f"benchmark.options.manifest={manifest}")
+    cfg = _pipeline_config(config, benchmark, executor, overrides, extra)
+    _setup(threads)
+    run = _run(cfg, out)
+    if models is not None:
+        run.models_dir = Path(models) / "models"
+    try:
+        pols = None if policy is None else [p for p in policy.split(",") if p]
+        lrn = None if learned is None else [p for p in learned.split(",") if p]
+        planners = None if planner is None else [p for p in planner.split(",") if p]
+        results = evaluate(run, split=split, policies=pols, learned=lrn, planners=planners)
+    except (KeyError, ValueError) as exc:
+        _fail(str(exc))
+    finally:
+        run.close()
+    print_results(results, per_type=True)
+    plot_score_vs_compute(results, out / "score_vs_compute.png")
+    typer.echo(f"wrote {out / 'results.json'}")
+
+
+@app.command()
+def demo(out: Path = OUT_OPT, benchmark: str = typer.Option("synthetic", "--benchmark", "-b"),
+         config: Optional[Path] = CONFIG_OPT, executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT,
+         overrides: Optional[list[str]] = OVERRIDES):
+    """The full pipeline on a benchmark's quick preset: schedules -> SFT -> behaviour rollouts -> RL -> eval."""
+    from .core.pipeline import run_pipeline
+    from .core.report import markdown_table, plot_score_vs_compute, print_results
+
+    cfg = _pipeline_config(config, benchmark, executor, overrides)
+    _setup(threads)
+    try:
+        results = run_pipeline(cfg, out)
+    except (KeyError, ValueError) as exc:
+        _fail(str(exc))
+    print_results(results, per_type=True)
+    plot_score_vs_compute(results, out / "score_vs_compute.png")
+    (out / "results.md").write_text(markdown_table(results) + "\n")
+    typer.echo(f"wrote {out / 'results.json'}")
+
+
+@app.command()
+def compare(results: list[Path] = typer.Argument(..., help="results.json files"), out: Path = OUT_OPT,
+            rows: Optional[str] = typer.Option(None, "--rows", help="comma-separated row names to keep")):
+    """Put the rows of several results files (same benchmark and split) into one table and one plot."""
+    from .core.io import atomic_write_json
+    from .core.report import markdown_table, plot_score_vs_compute, print_results
+
+    merged: dict[str, Any] | None = None
+    keep = None if rows is None else set(rows.split(","))
+    for path in results:
+        try:
+            data = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            _fail(f"{path}: cannot read results ({exc})")
+        if merged is None:
+            merged = {"benchmark": data["benchmark"], "split": data["split"], "rows": []}
+        elif (data["benchmark"], data["split"]) != (merged["benchmark"], merged["split"]):
+            _fail(f"{path}: benchmark/split {data['benchmark']}/{data['split']} differs from "
+                  f"{merged['benchmark']}/{merged['split']}")
+        tag = Path(path).parent.name
+        for r in data["rows"]:
+            if keep is None or r["policy"] in keep:
+                merged["rows"].append({**r, "policy": r["policy"] if len(results) == 1 else f"{tag}:{r['policy']}"})
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / "compare.json", merged)
+    (out / "compare.md").write_text(markdown_table(merged) + "\n")
+    plot_score_vs_compute(merged, out / "score_vs_compute.png")
+    print_results(merged)
+
+
+def main(argv: list[str] | None = None) -> None:
+    try:
+        app(args=argv, prog_name="asscg")
+    except ConfigError as exc:  # pragma: no cover - defensive, most are caught above
+        typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,210 @@
+"""The ASSCG gate network (paper section 4.4).
+
+Per frame t the gate reads the scene tokens x_t, the buffer latent b_ref, the frames since the last query dt and
+optional adapter cues, and builds the feature ``[Pool(x_t), cos(Proj(Pool(x_t)), b_ref), log-dt, cues]``:
+
+- ``Pool``: attention pooling over the valid tokens -- LayerNorm, then a Linear-GELU-Linear score per token, a
+  masked softmax over tokens, and the softmax-weighted sum of the *normalised* tokens. The pooled feature keeps
+  the token width (token_dim); the input projection below maps the whole feature to d_model.
+- ``cos``: cosine similarity between the pooled feature, mapped to guidance_dim by a learned bias-free ``Proj``
+  (identity when token_dim == guidance_dim), and b_ref. It is 0 for the null vector (empty buffer or DROP).
+- log-dt: ``log1p(dt) / log1p(dt_max)``, about 1 at the longest reuse.
+
+The feature goes through a Linear to d_model, a temporal backbone (``asscg.core.backbones``), and two linear
+heads: policy logits over the action space and a scalar value (PPO). Sequence mode (``forward``, training) and
+step mode (``step``, online, with the backbone's cached state) compute the same function.
+
+The one-shot binary gate uses ``GateConfig(backbone="mlp", use_buffer=False, use_dt=False)`` with a cue vector.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any, Mapping
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .backbones import BACKBONES, Backbone, State, build_backbone
+from .gate_io import GateBatch, GateFrame
+
+
+@dataclass
+class GateConfig:
+    """Gate network hyper-parameters.
+
+    Attributes:
+        backbone: registered backbone name (``asscg.core.backbones.BACKBONES``).
+        d_model: backbone width [channels].
+        n_layers: backbone depth.
+        head_size: channels per head (rwkv7, transformer); must divide d_model.
+        pool_hidden: hidden width of the attention-pooling score MLP.
+        use_buffer: include the cosine(pooled tokens, buffer latent) feature.
+        use_dt: include the log-scaled frames-since-query feature.
+        dropout: dropout on the projected input feature, in [0, 1).
+        dt_max: the dt [frames] that maps to 1 after log scaling (the episode length is a good choice).
+        backbone_kwargs: extra keyword arguments for the backbone (e.g. ``{"step_mode": "recompute"}``).
+    """
+
+    backbone: str = "rwkv7"
+    d_model: int = 64
+    n_layers: int = 4
+    head_size: int = 16
+    pool_hidden: int = 64
+    use_buffer: bool = True
+    use_dt: bool = True
+    dropout: float = 0.0
+    dt_max: float = 150.0
+    backbone_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self):
+        def bad(name: str, why: str):
+            raise ValueError(f"GateConfig.{name} {why}, got {getattr(self, name)!r}")
+
+        if self.backbone not in BACKBONES:
+            bad("backbone", f"must be one of {sorted(BACKBONES)}")
+        for name in ("d_model", "n_layers", "head_size", "pool_hidden"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+                bad(name, "must be a positive integer")
+        if self.d_model % self.head_size:
+            bad("head_size", f"must divide d_model ({self.d_model})")
+        for name in ("use_buffer", "use_dt"):
+            if not isinstance(getattr(self, name), bool):
+                bad(name, "must be a bool")
+        if not isinstance(self.dropout, (int, float)) or not 0.0 <= self.dropout < 1.0:
+            bad("dropout", "must lie in [0, 1)")
+        if not isinstance(self.dt_max, (int, float)) or not self.dt_max > 0 or not math.isfinite(self.dt_max):
+            bad("dt_max", "must be a positive finite number")
+        if not isinstance(self.backbone_kwargs, Mapping):
+            bad("backbone_kwargs", "must be a mapping")
+
+
+class AttentionPool(nn.Module):
+    """Masked attention pooling: tokens [..., N, D] + mask [..., N] -> [..., D].
+
+    Masked tokens get zero weight and are zeroed before the sum, so their values (even NaN) never reach the output;
+    a row without any valid token pools to zeros.
+    """
+
+    def __init__(self, token_dim: int, hidden: int):
+        super().__init__()
+        self.norm = nn.LayerNorm(token_dim)
+        self.score = nn.Sequential(nn.Linear(token_dim, hidden), nn.GELU(), nn.Linear(hidden, 1))
+
+    def forward(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        mask = mask.bool()
+        h = self.norm(tokens).masked_fill(~mask.unsqueeze(-1), 0.0)
+        s = self.score(h).squeeze(-1).masked_fill(~mask, torch.finfo(h.dtype).min)
+        w = torch.softmax(s, dim=-1).unsqueeze(-2)  # [..., 1, N]
+        return (w @ h).squeeze(-2)
+
+
+class GateNetwork(nn.Module):
+    """Gate policy and value network.
+
+    Args:
+        cfg: hyper-parameters.
+        token_dim: D of the scene tokens.
+        guidance_dim: G of the buffer latent.
+        cue_dim: C of the cue vector (0 if none).
+        n_actions: size of the action space (3 for QCD, 2 for binary).
+    """
+
+    def __init__(self, cfg: GateConfig, token_dim: int, guidance_dim: int, cue_dim: int, n_actions: int):
+        super().__init__()
+        for name, value, low in (("token_dim", token_dim, 1), ("guidance_dim", guidance_dim, 1),
+                                 ("cue_dim", cue_dim, 0), ("n_actions", n_actions, 1)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"GateNetwork: {name} must be an integer >= {low}, got {value!r}")
+        self.cfg = cfg
+        self.token_dim, self.guidance_dim, self.cue_dim, self.n_actions = token_dim, guidance_dim, cue_dim, n_actions
+        self.pool = AttentionPool(token_dim, cfg.pool_hidden)
+        if cfg.use_buffer:
+            self.buffer_proj = (
+                nn.Identity() if token_dim == guidance_dim else nn.Linear(token_dim, guidance_dim, bias=False)
+            )
+        n_in = token_dim + int(cfg.use_buffer) + int(cfg.use_dt) + cue_dim
+        self.in_proj = nn.Linear(n_in, cfg.d_model)
+        self.dropout = nn.Dropout(cfg.dropout)
+        self.backbone: Backbone = build_backbone(
+            cfg.backbone, d_model=cfg.d_model, n_layers=cfg.n_layers, head_size=cfg.head_size, **cfg.backbone_kwargs
+        )
+        self.policy_head = nn.Linear(cfg.d_model, n_actions)
+        self.value_head = nn.Linear(cfg.d_model, 1)
+        with torch.no_grad():  # near-uniform initial policy
+            nn.init.normal_(self.policy_head.weight, std=0.01)
+            self.policy_head.bias.zero_()
+        self._log_dt_max = math.log1p(cfg.dt_max)
+
+    def features(
+        self, tokens: torch.Tensor, mask: torch.Tensor, buffer: torch.Tensor, dt: torch.Tensor, cues: torch.Tensor
+    ) -> torch.Tensor:
+        """The gate's input feature before projection, for any leading shape S: tokens [*S, N, D], mask [*S, N],
+        buffer [*S, G], dt [*S] [frames], cues [*S, C] -> [*S, D + use_buffer + use_dt + C]."""
+        if tokens.shape[-1] != self.token_dim:
+            raise ValueError(f"GateNetwork: tokens have width {tokens.shape[-1]}, expected token_dim={self.token_dim}")
+        if cues.shape[-1] != self.cue_dim:
+            raise ValueError(f"GateNetwork: cues have width {cues.shape[-1]}, expected cue_dim={self.cue_dim}")
+        pooled = self.pool(tokens, mask)
+        parts = [pooled]
+        if self.cfg.use_buffer:
+            if buffer.shape[-1] != self.guidance_dim:
+                raise ValueError(
+                    f"GateNetwork: buffer has width {buffer.shape[-1]}, expected guidance_dim={self.guidance_dim}"
+                )
+            u = self.buffer_proj(pooled)
+            # Zero-safe cosine: the null vector (empty buffer, DROP) gives exactly 0, with finite gradients.
+            den = (u.norm(dim=-1) * buffer.norm(dim=-1)).clamp_min(1e-8)
+            parts.append(((u * buffer).sum(-1) / den).unsqueeze(-1))
+        if self.cfg.use_dt:
+            parts.append((torch.log1p(dt.clamp_min(0)) / self._log_dt_max).unsqueeze(-1))
+        if self.cue_dim:
+            parts.append(cues)
+        return torch.cat(parts, -1)
+
+    def forward(self, batch: GateBatch) -> tuple[torch.Tensor, torch.Tensor]:
+        """Sequence mode over whole episodes: -> (logits [B,T,A], values [B,T]). Padding frames come after the valid
+        ones, so by causality they do not affect valid frames; mask them in the loss."""
+        x = self.features(batch.tokens, batch.mask, batch.buffer, batch.dt, batch.cues)
+        h = self.backbone(self.dropout(self.in_proj(x)))
+        return self.policy_head(h), self.value_head(h).squeeze(-1)
+
+    def initial_state(self, batch_size: int) -> State:
+        """Backbone state before the first frame of ``batch_size`` episodes."""
+        return self.backbone.initial_state(batch_size)
+
+    def step(self, frame: GateFrame, state: State) -> tuple[torch.Tensor, torch.Tensor, State]:
+        """One frame of B parallel episodes: -> (logits [B,A], values [B], new state). ``state`` is not modified."""
+        x = self.features(frame.tokens, frame.mask, frame.buffer, frame.dt, frame.cues)
+        h, state = self.backbone.step(self.dropout(self.in_proj(x)), state)
+        return self.policy_head(h), self.value_head(h).squeeze(-1), state
+
+    def describe(self) -> dict[str, Any]:
+        """Sizes that a checkpoint stores and checks on load (see ``check_compatible``)."""
+        return {
+            "token_dim": self.token_dim,
+            "guidance_dim": self.guidance_dim,
+            "cue_dim": self.cue_dim,
+            "n_actions": self.n_actions,
+            "backbone": self.cfg.backbone,
+            "d_model": self.cfg.d_model,
+            "n_layers": self.cfg.n_layers,
+            "head_size": self.cfg.head_size,
+            "use_buffer": self.cfg.use_buffer,
+            "use_dt": self.cfg.use_dt,
+            "n_params": sum(p.numel() for p in self.parameters()),
+        }
+
+    def check_compatible(self, description: Mapping[str, Any]) -> None:
+        """Raise ``ValueError`` naming every size in ``description`` (from ``describe()``) that this network lacks."""
+        mine = self.describe()
+        diff = {k: (v, mine[k]) for k, v in description.items() if k in mine and mine[k] != v}
+        if diff:
+            detail = ", ".join(f"{k}: checkpoint {a!r} vs network {b!r}" for k, (a, b) in sorted(diff.items()))
+            raise ValueError(f"checkpoint does not fit this gate network ({detail})")
+
+    def config_dict(self) -> dict[str, Any]:
+        return asdict(self.cfg)

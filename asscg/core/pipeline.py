@@ -1,0 +1,358 @@
+"""The training and evaluation pipeline, stage by stage, for any closed-loop suite.
+
+1. ``collect_schedules``: every training scene under each fixed stride K and Never (the SFT label source).
+2. ``train_sft``: per scene the best schedule's actions are the labels; one gate per training seed.
+3. ``collect_behaviour`` + ``train_rl``: rounds of (roll the current gate out R times per scene with the
+   entropy-shaped behaviour policy; offline GRPO or PPO on the logs, KL to the SFT reference).
+4. ``evaluate``: every policy row on the test split into ``results.json``.
+
+Every stage writes into the run directory and is resumable: logs skip episodes already written, trained
+checkpoints are reused, so an interrupted run picks up where it stopped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import torch
+
+from .actions import QCD, action_space, action_space_name
+from .config import save_resolved
+from .data import RolloutWriter, completed_episode_ids, read_episodes
+from .executor import Executor, make_executor
+from .gate import GateConfig, GateNetwork
+from .protocols import Scenario
+from .records import EpisodeArrays
+from .report import aggregate, write_results
+from .runtime import RuntimeConfig
+from .sampling import BehaviourConfig
+from .suite import make_suite
+from .tasks import EpisodeTask, PolicySpec, load_gate, run_task, save_gate
+from .train.rl import RLConfig, train_rl
+from .train.sft import SFTConfig, best_schedule_labels, train_sft
+
+log = logging.getLogger("asscg")
+
+
+@dataclass
+class BenchmarkSpec:
+    """Which suite to run. ``options`` go to the suite factory; ``adapter`` swaps in a registered adapter."""
+
+    name: str = "synthetic"
+    options: dict[str, Any] = field(default_factory=dict)
+    adapter: str | None = None
+
+
+@dataclass
+class CollectConfig:
+    """Fixed-schedule (SFT label) and behaviour-rollout collection.
+
+    Attributes:
+        split: the training split.
+        strides: the fixed query strides K [frames] of the SFT label pool (Never is always added).
+        rollouts: behaviour rollouts R per training scene and round.
+        max_per_type: use only the first N training scenes of each type (None = all).
+        chunk: episodes per executor batch (results are logged after each batch, so collection resumes).
+    """
+
+    split: str = "train"
+    strides: tuple[int, ...] = (1, 3, 5, 10, 20, 50, 100)
+    rollouts: int = 10
+    max_per_type: int | None = None
+    chunk: int = 64
+
+    def __post_init__(self):
+        if not self.strides or any(int(k) < 1 for k in self.strides):
+            raise ValueError(f"collect.strides must be positive integers, got {self.strides}")
+        if self.rollouts < 1:
+            raise ValueError(f"collect.rollouts must be >= 1, got {self.rollouts}")
+
+
+@dataclass
+class TrainConfig:
+    """Which learned gates to train.
+
+    Attributes:
+        seeds: training seeds; learned rows report mean ± std over them.
+        algos: RL algorithms after SFT ("grpo", "ppo"); empty = SFT only.
+        rounds: collect -> train rounds per algorithm.
+        allowed_actions: restrict the gate's actions (e.g. [0, 1] = without DROP); None = all.
+    """
+
+    seeds: tuple[int, ...] = (0,)
+    algos: tuple[str, ...] = ("grpo", "ppo")
+    rounds: int = 2
+    allowed_actions: tuple[int, ...] | None = None
+
+    def __post_init__(self):
+        for algo in self.algos:
+            if algo not in ("grpo", "ppo"):
+                raise ValueError(f"train.algos: unknown algorithm {algo!r}; expected grpo or ppo")
+        if self.rounds < 1:
+            raise ValueError(f"train.rounds must be >= 1, got {self.rounds}")
+        if not self.seeds:
+            raise ValueError("train.seeds must list at least one seed")
+
+
+@dataclass
+class EvalConfig:
+    """Evaluation rows.
+
+    Attributes:
+        split: the evaluation split.
+        policies: fixed / hand-designed rows ("every_K" for the strides) and suite extras ("optimum").
+        learned: learned rows to evaluate when their checkpoints exist ("sft", "sft_ppo", "sft_grpo").
+        random_seeds: rollout seeds averaged for the random rows.
+        max_per_type: use only the first N scenes of each type.
+    """
+
+    split: str = "test"
+    policies: tuple[str, ...] = ("always", "never", "every_1", "every_3", "every_5", "every_10", "every_20",
+                                 "every_50", "every_100", "first_then_cache", "random_uniform", "random_matched",
+                                 "difficulty", "uncertainty")
+    learned: tuple[str, ...] = ("sft", "sft_ppo", "sft_grpo")
+    random_seeds: int = 3
+    max_per_type: int | None = None
+
+
+@dataclass
+class PipelineConfig:
+    """Everything a run needs; presets in ``configs/`` fill it, ``a.b=value`` overrides refine it."""
+
+    benchmark: BenchmarkSpec = field(default_factory=BenchmarkSpec)
+    gate: GateConfig = field(default_factory=GateConfig)
+    sft: SFTConfig = field(default_factory=SFTConfig)
+    rl: RLConfig = field(default_factory=RLConfig)
+    behaviour: BehaviourConfig = field(default_factory=BehaviourConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    collect: CollectConfig = field(default_factory=CollectConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    executor: str = "local"
+    workers: int | None = None
+
+
+# -- helpers ------------------------------------------------------------------------------------------------
+
+class Run:
+    """A run directory plus the objects a pipeline needs (suite, executor)."""
+
+    def __init__(self, cfg: PipelineConfig, out: str | Path, executor: Executor | None = None):
+        self.cfg = cfg
+        self.out = Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.suite = make_suite(cfg.benchmark.name, cfg.benchmark.options, cfg.benchmark.adapter)
+        self.executor = executor or make_executor(cfg.executor, cfg.workers)
+        self.space = "qcd" if getattr(self.suite, "kind", "closed_loop") == "closed_loop" else "binary"
+        self.action_names = [a.name for a in action_space(self.space)]
+        self.models_dir = self.out / "models"
+        save_resolved(cfg, self.out)
+
+    def close(self) -> None:
+        self.executor.close()
+
+    def scenarios(self, split: str, max_per_type: int | None) -> list[Scenario]:
+        bench = self.suite.benchmark
+        scenes = list(bench.scenarios(split) if hasattr(bench, "scenarios") else bench.scenes(split))
+        if max_per_type is None:
+            return scenes
+        taken: dict[str, int] = {}
+        out = []
+        for s in scenes:
+            if taken.get(s.scenario_type, 0) < max_per_type:
+                taken[s.scenario_type] = taken.get(s.scenario_type, 0) + 1
+                out.append(s)
+        return out
+
+    def task(self, policy: PolicySpec, scenario: Scenario, seed: int, rollout: int, *, keep: bool = False,
+             salt: int = 3, adapter: str | None = None) -> EpisodeTask:
+        return EpisodeTask(self.cfg.benchmark.name, self.cfg.benchmark.options, adapter or self.cfg.benchmark.adapter,
+                           policy, scenario, seed, rollout, _runtime_dict(self.cfg.runtime), keep, salt)
+
+    def run(self, tasks: Sequence[EpisodeTask], desc: str) -> list[Any]:
+        return self.executor.map(run_task, list(tasks), desc=desc)
+
+    def ckpt(self, row: str, seed: int) -> Path:
+        return self.models_dir / f"{row}_seed{seed}"
+
+
+def _runtime_dict(rt: RuntimeConfig) -> dict[str, Any]:
+    # Only fields the user changed from the defaults, so suite runtime defaults still apply to the rest.
+    default = RuntimeConfig()
+    return {f.name: getattr(rt, f.name) for f in dataclasses.fields(rt) if getattr(rt, f.name) != getattr(default, f.name)}
+
+
+def _collect(run: Run, log_dir: Path, tasks: list[EpisodeTask], desc: str) -> list[EpisodeArrays]:
+    """Run tasks that keep features and log their arrays; skips episodes already in the log (resume)."""
+    done = completed_episode_ids(log_dir) if log_dir.exists() else set()
+    todo = [t for t in tasks if f"{t.scenario.scene_id}/{t.policy.name}/{t.rollout}" not in done]
+    n_failed = 0
+    with RolloutWriter(log_dir) as writer:
+        for i in range(0, len(todo), run.cfg.collect.chunk):
+            for ep, arrays in run.run(todo[i : i + run.cfg.collect.chunk], f"{desc} {i}/{len(todo)}"):
+                if arrays is None:
+                    n_failed += 1
+                    log.warning("episode %s failed and is not logged: %s", ep.episode_id, ep.result.reason)
+                    continue
+                writer.add(arrays)
+    if n_failed:
+        log.warning("%s: %d episodes failed", desc, n_failed)
+    wanted = {f"{t.scenario.scene_id}/{t.policy.name}/{t.rollout}" for t in tasks}
+    return [e for e in read_episodes(log_dir) if e.episode_id in wanted]
+
+
+# -- stages -------------------------------------------------------------------------------------------------
+
+def collect_schedules(run: Run) -> list[EpisodeArrays]:
+    """Stage 1: every training scene under each fixed stride and Never (features logged)."""
+    c = run.cfg.collect
+    policies = [PolicySpec("fixed", f"every_{k}") for k in c.strides] + [PolicySpec("fixed", "never")]
+    scenes = run.scenarios(c.split, c.max_per_type)
+    tasks = [run.task(p, s, seed=0, rollout=0, keep=True) for s in scenes for p in policies]
+    return _collect(run, run.out / "logs" / "schedules", tasks, "schedules")
+
+
+def _new_gate(run: Run, seed: int) -> GateNetwork:
+    torch.manual_seed(seed)
+    a = run.suite.adapter
+    return GateNetwork(run.cfg.gate, a.token_dim, getattr(a, "guidance_dim", 1), a.cue_dim, len(run.action_names))
+
+
+def train_sft_stage(run: Run, schedules: list[EpisodeArrays], seed: int) -> Path:
+    """Stage 2: SFT on the best fixed schedule of each scene; returns the checkpoint stem."""
+    stem = run.ckpt("sft", seed)
+    if stem.with_suffix(".json").exists():
+        return stem
+    labels = best_schedule_labels(schedules)
+    model = _new_gate(run, seed)
+    stats = train_sft(model, labels, dataclasses.replace(run.cfg.sft, seed=seed), progress=True)
+    save_gate(stem, model, run.space, {"row": "sft", "seed": seed,
+                                       "train_stats": {"loss": stats.loss[-1], "accuracy": stats.accuracy[-1]}})
+    return stem
+
+
+def collect_behaviour(run: Run, stem: Path, tag: str, seed: int, round_idx: int) -> list[EpisodeArrays]:
+    """R behaviour rollouts of the gate ``stem`` on every training scene."""
+    c = run.cfg.collect
+    spec = PolicySpec("learned", tag, checkpoint=str(stem), sample=True,
+                      behaviour=dataclasses.asdict(run.cfg.behaviour), allowed_actions=run.cfg.train.allowed_actions)
+    scenes = run.scenarios(c.split, c.max_per_type)
+    tasks = [run.task(spec, s, seed=seed * 1_000_003 + round_idx * 10_007 + r, rollout=r, keep=True, salt=11)
+             for s in scenes for r in range(c.rollouts)]
+    return _collect(run, run.out / "logs" / f"{tag}_seed{seed}_round{round_idx}", tasks, f"{tag} round {round_idx}")
+
+
+def train_rl_stage(run: Run, algo: str, seed: int) -> Path:
+    """Stage 3: rounds of behaviour collection and offline RL from the SFT gate; returns the final checkpoint."""
+    row = f"sft_{algo}"
+    final = run.ckpt(row, seed)
+    if final.with_suffix(".json").exists():
+        return final
+    sft_stem = run.ckpt("sft", seed)
+    reference, _ = load_gate(sft_stem)
+    current = sft_stem
+    cost_action = int(QCD.QUERY) if run.space == "qcd" else 1
+    for r in range(run.cfg.train.rounds):
+        stem = run.ckpt(f"{row}_round{r}", seed)
+        if not stem.with_suffix(".json").exists():
+            episodes = collect_behaviour(run, current, row, seed, r)
+            model, _ = load_gate(current)
+            model.train()
+            cfg = dataclasses.replace(run.cfg.rl, algo=algo, seed=seed * 100 + r)
+            stats = train_rl(model, reference, episodes, cfg, cost_action=cost_action, progress=True)
+            save_gate(stem, model, run.space, {"row": row, "seed": seed, "round": r, "train_stats": stats.last})
+        current = stem
+    model, meta = load_gate(current)
+    save_gate(final, model, run.space, {**{k: meta[k] for k in ("train_stats",) if k in meta}, "row": row,
+                                        "seed": seed, "rounds": run.cfg.train.rounds})
+    return final
+
+
+def train_all(run: Run) -> None:
+    schedules = collect_schedules(run)
+    for seed in run.cfg.train.seeds:
+        train_sft_stage(run, schedules, seed)
+        for algo in run.cfg.train.algos:
+            train_rl_stage(run, algo, seed)
+
+
+def _policy_spec(run: Run, name: str, ratio: Sequence[float] | None) -> PolicySpec:
+    if name in getattr(run.suite, "extra_policies", {}):
+        params = {}
+        if name == "optimum" and run.cfg.runtime.max_reuse_age is not None:
+            params = {"max_reuse_age": run.cfg.runtime.max_reuse_age}
+        return PolicySpec("extra", name, params)
+    if name == "random_matched":
+        return PolicySpec("fixed", name, {"ratio": list(ratio)} if ratio is not None else {})
+    return PolicySpec("fixed", name)
+
+
+def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | None = None,
+             learned: Sequence[str] | None = None, planners: Sequence[str] | None = None,
+             out_name: str = "results.json") -> dict[str, Any]:
+    """Stage 4: every row on the evaluation split -> ``results.json`` (learned rows: mean ± std over seeds).
+
+    ``planners`` adds one row per reference planner of the suite (run alone, with the policy ``never``).
+    """
+    e = run.cfg.eval
+    split = split or e.split
+    scenes = run.scenarios(split, e.max_per_type)
+    policies = list(e.policies if policies is None else policies)
+    learned = list(e.learned if learned is None else learned)
+    rows: list[dict[str, Any]] = []
+    matched_ratio: list[float] | None = None
+    for name in planners or []:
+        adapter = f"planner:{name}"
+        privileged = bool(make_suite(run.cfg.benchmark.name, run.cfg.benchmark.options, adapter).planner_privileged)
+        tasks = [run.task(PolicySpec("fixed", "never"), sc, seed=0, rollout=0, adapter=adapter) for sc in scenes]
+        eps = run.run(tasks, f"eval {name}")
+        rows.append(aggregate(name, eps, run.action_names, privileged=privileged))
+    for row in learned:
+        stems = [(s, run.ckpt(row, s)) for s in run.cfg.train.seeds if run.ckpt(row, s).with_suffix(".json").exists()]
+        if not stems:
+            continue
+        tasks = [run.task(PolicySpec("learned", row, checkpoint=str(stem), allowed_actions=run.cfg.train.allowed_actions),
+                          sc, seed=0, rollout=seed) for seed, stem in stems for sc in scenes]
+        eps = run.run(tasks, f"eval {row}")
+        for ep, task in zip(eps, tasks):
+            ep.meta["train_seed"] = task.rollout
+        rows.append(aggregate(row, eps, run.action_names, learned=True))
+    primary = next((r for r in reversed(rows) if r["policy"] in ("sft_grpo", "sft_ppo", "sft")), None)
+    if primary is not None:
+        matched_ratio = [primary["action_ratio"][n] for n in run.action_names]
+    for name in policies:
+        if name == "random_matched" and matched_ratio is None:
+            log.warning("random_matched skipped: no learned row to match")
+            continue
+        spec = _policy_spec(run, name, matched_ratio)
+        n_seeds = e.random_seeds if name.startswith("random") else 1
+        tasks = [run.task(spec, sc, seed=k, rollout=k) for k in range(n_seeds) for sc in scenes]
+        eps = run.run(tasks, f"eval {name}")
+        for ep in eps:
+            ep.meta["train_seed"] = ep.seed
+        privileged = spec.kind == "extra"
+        rows.append(aggregate(name, eps, run.action_names, privileged=privileged))
+    order = {name: i for i, name in enumerate(list(planners or []) + policies + learned)}
+    rows.sort(key=lambda r: order.get(r["policy"], len(order)))
+    results = {"benchmark": run.cfg.benchmark.name, "split": split, "rows": rows}
+    write_results(run.out / out_name, run.cfg.benchmark.name, split, rows,
+                  {"n_scenes": len(scenes), "train_seeds": list(run.cfg.train.seeds), "space": action_space_name(action_space(run.space))})
+    return results
+
+
+def run_pipeline(cfg: PipelineConfig, out: str | Path) -> dict[str, Any]:
+    """The full pipeline: schedules -> SFT -> behaviour rollouts -> RL -> evaluation of every row."""
+    run = Run(cfg, out)
+    try:
+        train_all(run)
+        return evaluate(run)
+    finally:
+        run.close()
+
+
+def scores_by_row(results: dict[str, Any]) -> dict[str, float]:
+    return {r["policy"]: r["score"] for r in results["rows"]}

@@ -1,0 +1,218 @@
+"""Gate policies behind one protocol (``asscg.core.protocols.GatePolicy``).
+
+Fixed and hand-designed policies (the paper's control rows) plus the learned gate. Each is registered in
+``asscg.core.registry.POLICIES``; ``make_policy("every_5")`` builds one from its row name.
+
+Row names: ``always``, ``never``, ``every_K``, ``first_then_cache``, ``random_uniform``, ``random_matched``,
+``difficulty``, ``uncertainty``; learned gates are built with ``LearnedGate`` from a trained network.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from .actions import QCD
+from .gate_io import GateFrame
+from .protocols import Decision, EpisodeContext, GateInput
+from .registry import POLICIES
+from .sampling import BehaviourConfig, greedy_action, sample_action
+
+
+def _seeded_rng(context: EpisodeContext, salt: int) -> np.random.Generator:
+    # One stream per (rollout seed, scene, policy kind) so results do not depend on execution order.
+    scene_hash = int.from_bytes(context.scenario.scene_id.encode()[:16].ljust(16, b"\0"), "little") % (2**63)
+    return np.random.default_rng([int(context.seed) & 0xFFFFFFFF, scene_hash, salt])
+
+
+class _FixedPolicy:
+    learned = False
+    privileged = False
+
+    def reset(self, context: EpisodeContext) -> None:
+        self.context = context
+
+    def act(self, inp: GateInput) -> Decision:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+@POLICIES.register("always")
+class AlwaysQuery(_FixedPolicy):
+    """QUERY every frame (AsyncDriver's default)."""
+
+    name = "always"
+
+    def act(self, inp: GateInput) -> Decision:
+        return Decision(int(QCD.QUERY))
+
+
+@POLICIES.register("never")
+class NeverQuery(_FixedPolicy):
+    """DROP every frame after the forced first QUERY: the fast planner alone."""
+
+    name = "never"
+
+    def act(self, inp: GateInput) -> Decision:
+        return Decision(int(QCD.QUERY if inp.frame == 0 else QCD.DROP))
+
+
+@POLICIES.register("every_k")
+class EveryK(_FixedPolicy):
+    """QUERY every ``k`` frames (frames 0, k, 2k, ...), CACHE in between."""
+
+    def __init__(self, k: int):
+        if int(k) < 1:
+            raise ValueError(f"every_k: stride k must be >= 1, got {k}")
+        self.k = int(k)
+        self.name = f"every_{self.k}"
+
+    def act(self, inp: GateInput) -> Decision:
+        return Decision(int(QCD.QUERY if inp.frame % self.k == 0 else QCD.CACHE))
+
+
+@POLICIES.register("first_then_cache")
+class FirstThenCache(_FixedPolicy):
+    """QUERY at frame 0, CACHE ever after (the buffer's maximum reuse age may still force refreshes)."""
+
+    name = "first_then_cache"
+
+    def act(self, inp: GateInput) -> Decision:
+        return Decision(int(QCD.QUERY if inp.frame == 0 else QCD.CACHE))
+
+
+@POLICIES.register("random_uniform")
+class RandomUniform(_FixedPolicy):
+    """Uniformly random actions, seeded per rollout."""
+
+    name = "random_uniform"
+
+    def reset(self, context: EpisodeContext) -> None:
+        super().reset(context)
+        self.rng = _seeded_rng(context, 1)
+
+    def act(self, inp: GateInput) -> Decision:
+        return Decision(int(self.rng.integers(len(QCD))), float(np.log(1.0 / len(QCD))), (1 / 3,) * 3)
+
+
+@POLICIES.register("random_matched")
+class RandomMatched(_FixedPolicy):
+    """Random actions drawn i.i.d. with a given action ratio (matched to a learned gate's usage).
+
+    Args:
+        ratio: (QUERY, CACHE, DROP) frequencies; normalised.
+    """
+
+    name = "random_matched"
+
+    def __init__(self, ratio: Sequence[float] = (1 / 3, 1 / 3, 1 / 3)):
+        p = np.asarray(ratio, dtype=np.float64)
+        if p.shape != (len(QCD),) or np.any(p < 0) or p.sum() <= 0:
+            raise ValueError(f"random_matched: ratio must be {len(QCD)} non-negative numbers, got {ratio}")
+        self.p = p / p.sum()
+
+    def reset(self, context: EpisodeContext) -> None:
+        super().reset(context)
+        self.rng = _seeded_rng(context, 2)
+
+    def act(self, inp: GateInput) -> Decision:
+        a = int(self.rng.choice(len(QCD), p=self.p))
+        return Decision(a, float(np.log(self.p[a])), tuple(self.p))
+
+
+class _SignalTrigger(_FixedPolicy):
+    signal = ""
+
+    def __init__(self, threshold: float = 0.5, min_interval: int = 1):
+        if int(min_interval) < 1:
+            raise ValueError(f"{self.name}: min_interval must be >= 1, got {min_interval}")
+        self.threshold = float(threshold)
+        self.min_interval = int(min_interval)
+
+    def act(self, inp: GateInput) -> Decision:
+        if self.signal not in inp.cues.signals:
+            raise KeyError(f"policy {self.name!r} needs the adapter signal {self.signal!r}; "
+                           f"this adapter provides: {sorted(inp.cues.signals) or 'none'}")
+        fire = inp.cues.signals[self.signal] >= self.threshold and (inp.buffer_empty or inp.dt >= self.min_interval)
+        return Decision(int(QCD.QUERY if fire else QCD.CACHE))
+
+
+@POLICIES.register("difficulty")
+class DifficultyThreshold(_SignalTrigger):
+    """The usual hand-designed trigger: QUERY when the adapter's scene-difficulty scalar exceeds a threshold."""
+
+    name = "difficulty"
+    signal = "difficulty"
+
+
+@POLICIES.register("uncertainty")
+class UncertaintyTrigger(_SignalTrigger):
+    """FASIONAD-style trigger: QUERY when the adapter's fast-planner uncertainty scalar exceeds a threshold."""
+
+    name = "uncertainty"
+    signal = "uncertainty"
+
+
+class LearnedGate:
+    """A trained gate network used online with its recurrent step (constant time and memory per frame).
+
+    Args:
+        model: a ``GateNetwork``.
+        name: row name ("sft", "sft_grpo", ...).
+        sample: False = greedy (evaluation); True = the entropy-shaped behaviour policy (data collection).
+        behaviour: the behaviour policy's temperature / epsilon schedule.
+        allowed_actions: actions the gate may propose (e.g. without DROP for the ablation); default all.
+        salt: extra RNG stream id, so different learned rows draw independent samples.
+        force_query_on_empty: closed loop: only QUERY is allowed while the buffer is empty (frame 0). One-shot
+            gates have no buffer and set this False.
+    """
+
+    learned = True
+    privileged = False
+
+    def __init__(self, model: torch.nn.Module, name: str = "learned", *, sample: bool = False,
+                 behaviour: BehaviourConfig | None = None, allowed_actions: Sequence[int] | None = None,
+                 salt: int = 3, force_query_on_empty: bool = True):
+        self.model = model.eval()
+        self.name = name
+        self.sample = sample
+        self.behaviour = behaviour or BehaviourConfig()
+        n_actions = int(getattr(model, "n_actions", len(QCD)))
+        allowed = np.ones(n_actions, bool)
+        if allowed_actions is not None:
+            allowed[:] = False
+            allowed[list(allowed_actions)] = True
+        self.allowed = allowed
+        self.salt = salt
+        self.force_query_on_empty = force_query_on_empty
+
+    def reset(self, context: EpisodeContext) -> None:
+        self.state = self.model.initial_state(1)
+        self.rng = _seeded_rng(context, self.salt)
+
+    @torch.inference_mode()
+    def act(self, inp: GateInput) -> Decision:
+        logits, _, self.state = self.model.step(GateFrame.from_input(inp), self.state)
+        logits = logits[0].double().numpy()
+        allowed = self.allowed.copy()
+        if inp.buffer_empty and self.force_query_on_empty:
+            allowed[:] = False
+            allowed[int(QCD.QUERY)] = True
+        if self.sample:
+            s = sample_action(logits, self.behaviour, self.rng, allowed)
+            extras = {"h_norm": s.h_norm, "temperature": s.temperature, "epsilon": s.epsilon}
+            return Decision(int(s.action), float(s.log_prob), tuple(map(float, s.probs)), extras)
+        return Decision(int(greedy_action(logits, allowed)))
+
+
+_EVERY_K = re.compile(r"^every_(\d+)$")
+
+
+def make_policy(name: str, **params: Any):
+    """Build a fixed policy from its row name (``"every_10"`` -> ``EveryK(10)``) or a registry entry."""
+    match = _EVERY_K.match(name)
+    if match:
+        return EveryK(int(match.group(1)))
+    return POLICIES.get(name)(**params)
