@@ -174,7 +174,9 @@ def eval_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benchmark
     if max_per_type is not None:
         extra.append(f"eval.max_per_type={max_per_type}")
     if manifest is not None:
-        extra.append(f"benchmark.options.manifest={manifest}")
+        if not manifest.is_file():
+            _fail(f"manifest {manifest} does not exist")
+        split = str(manifest)  # benchmarks accept a manifest path wherever they accept a split name
     cfg = _pipeline_config(config, benchmark, executor, overrides, extra)
     _setup(threads)
     run = _run(cfg, out)

@@ -1,12 +1,13 @@
 """Gate-decision latency against context length, per backbone (GitHub issue 6).
 
-For the gate with each backbone -- rwkv7 recurrent step (fused inference path, and the reference path as the
-"before" row), transformer with KV cache, transformer full recompute, and mlp -- at default sizes, measure one
-gate decision (``GateNetwork.step``: pooling + features + backbone + heads; batch 1, 32 tokens of width 64,
-guidance latent of width 32) at the last frame of contexts L. The state at frame L-1 is built by stepping L-1
-frames; the L-th decision is then timed repeatedly from that same state (``step`` never modifies its input
-state, so every repetition starts from the identical state). Timings are interleaved round-robin over all
-variants and L so that background load on a shared machine hits every row alike.
+For the gate with each backbone -- rwkv7 recurrent step (the default fused inference path, the same through
+TorchScript, and the reference path as the "before" row), transformer with KV cache, transformer full
+recompute, and mlp -- at default sizes, measure one gate decision (``GateNetwork.step``: pooling + features +
+backbone + heads; batch 1, 32 tokens of width 64, guidance latent of width 32) at the last frame of contexts L.
+The state at frame L-1 is built by stepping L-1 frames; the L-th decision is then timed repeatedly from that
+same state (``step`` never modifies its input state, so every repetition starts from the identical state).
+Timings are interleaved round-robin over all variants and L so that background load on a shared machine hits
+every row alike.
 
     python bench/gate_latency.py --out gate_latency.json [--quick]
 """
@@ -34,7 +35,7 @@ TOKENS, TOKEN_DIM, GUIDANCE_DIM, N_ACTIONS = 32, 64, 32, 3
 # (row name, mode, backbone, GateConfig overrides)
 VARIANTS = [
     ("rwkv7", "step", "rwkv7", {}),
-    ("rwkv7", "step_fused_eager", "rwkv7", {"backbone_kwargs": {"script_step": False}}),
+    ("rwkv7", "step_fused_script", "rwkv7", {"backbone_kwargs": {"script_step": True}}),
     ("rwkv7", "step_reference", "rwkv7", {"backbone_kwargs": {"fused_step": False}}),
     ("transformer", "kv_cache", "transformer", {"backbone_kwargs": {"step_mode": "kv_cache"}}),
     ("transformer", "recompute", "transformer", {"backbone_kwargs": {"step_mode": "recompute"}}),
@@ -109,6 +110,7 @@ def run(quick: bool, threads: list[int], lengths: list[int]) -> dict:
     frames = _frames(max(lengths))
     params: dict[str, int] = {}
     cases, keys = [], []
+    torch.set_num_threads(1)  # building states: threads only contend at these sizes
     for name, mode, backbone, overrides in VARIANTS:
         net = _build(backbone, overrides)  # outside inference_mode: ordinary parameters, as in deployment
         params[name] = sum(p.numel() for p in net.backbone.parameters())

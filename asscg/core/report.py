@@ -92,31 +92,46 @@ def _fmt(v: Any, digits: int = 2) -> str:
     return str(v)
 
 
-def results_table(results: Mapping[str, Any], *, per_type: bool = False):
-    """A ``rich`` table of a results dict (score, components, usage, latency; optionally per type)."""
+def results_table(results: Mapping[str, Any]):
+    """A ``rich`` table of a results dict: score, components, slow usage and latency, one row per policy."""
     from rich.table import Table
 
     rows = results["rows"]
     comp_names = sorted({k for r in rows for k in r["components"]})
-    types = sorted({k for r in rows for k in r["per_type"]}) if per_type else []
     table = Table(title=f"{results['benchmark']} / {results['split']}")
-    for col in ["policy", "score", *comp_names, "query %", "interval", "ms/frame", *types]:
-        table.add_column(col, justify="left" if col == "policy" else "right")
+    for col in ["policy", "score", *comp_names, "query %", "interval", "ms/frame"]:
+        table.add_column(col, justify="left" if col == "policy" else "right", overflow="fold")
     for r in rows:
         score = _fmt(r["score"]) + (f" ± {r['score_std']:.2f}" if r.get("score_std") else "")
         name = r["policy"] + (" *" if r.get("privileged") else "")
-        cells = [name, score, *[_fmt(r["components"].get(c), 3) for c in comp_names],
-                 _fmt(100 * r["query_rate"], 1), _fmt(r["avg_query_interval"]), _fmt(r["latency_ms_per_frame"]),
-                 *[_fmt(r["per_type"].get(t), 1) for t in types]]
-        table.add_row(*cells)
+        table.add_row(name, score, *[_fmt(r["components"].get(c), 3) for c in comp_names],
+                      _fmt(100 * r["query_rate"], 1), _fmt(r["avg_query_interval"]), _fmt(r["latency_ms_per_frame"]))
     table.caption = "* privileged (upper bound)"
+    return table
+
+
+def per_type_table(results: Mapping[str, Any]):
+    """Scenario types as rows, policies as columns (the shape of the paper's per-type tables)."""
+    from rich.table import Table
+
+    rows = results["rows"]
+    types = sorted({k for r in rows for k in r["per_type"]})
+    table = Table(title=f"{results['benchmark']} / {results['split']}: score per scenario type")
+    table.add_column("type")
+    for r in rows:
+        table.add_column(r["policy"], justify="right", overflow="fold")
+    for t in types:
+        table.add_row(t, *[_fmt(r["per_type"].get(t), 1) for r in rows])
     return table
 
 
 def print_results(results: Mapping[str, Any], *, per_type: bool = False) -> None:
     from rich.console import Console
 
-    Console(width=200).print(results_table(results, per_type=per_type))
+    console = Console(width=max(160, 12 * len(results["rows"]) + 40))
+    console.print(results_table(results))
+    if per_type:
+        console.print(per_type_table(results))
 
 
 def markdown_table(results: Mapping[str, Any]) -> str:

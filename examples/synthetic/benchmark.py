@@ -45,7 +45,7 @@ from asscg.core.protocols import (
     StepOutcome,
 )
 
-Z_DIM, G_DIM, TOKEN_DIM, N_TOKENS = 4, 8, 16, 6
+Z_DIM, G_DIM, TOKEN_DIM, N_TOKENS = 4, 8, 8, 4
 GENERATOR_VERSION = 1
 
 # Per-type world parameters: the value of slow guidance and the best fixed stride differ across types.
@@ -101,7 +101,8 @@ class SyntheticBenchmark:
         self.n_frames = self.params.n_frames
         basis = np.random.default_rng(12345)
         self.W_latent = basis.normal(size=(G_DIM, Z_DIM)) / np.sqrt(Z_DIM)  # slow latent = W z
-        self.W_token = basis.normal(size=(TOKEN_DIM, Z_DIM))  # regime token = A z + noise
+        # The fast encoder reads the regime in the slow planner's latent space (a shared embedding), plus noise.
+        self.W_token = self.W_latent.copy()
         self.pinv_latent = np.linalg.pinv(self.W_latent)
         self._process: SceneProcess | None = None
 

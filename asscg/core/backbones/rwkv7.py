@@ -14,8 +14,8 @@ Two step paths that compute the same function (checked to 1e-5 by the tests):
 - the *reference* step runs the sequence code on one frame (used whenever autograd is on);
 - the *fused* step (used under ``torch.no_grad`` / ``torch.inference_mode``) folds the six token-shift lerps into
   the projection weights so that all first-stage projections of a layer are one matmul of ``[x, x_prev]``, the
-  second LoRA stages are one block-diagonal matmul and the WKV update is one bmm plus two broadcast ``addcmul``;
-  the loop over layers runs through TorchScript. At batch 1 and C = 64 a step is bound by per-op and interpreter
+  second LoRA stages are one block-diagonal matmul and the WKV update is one bmm plus two broadcast ``addcmul``
+  (optionally run through TorchScript, ``script_step``). At batch 1 and C = 64 a step is bound by per-op and interpreter
   overhead, not FLOPs, so fewer ops is what makes it fast (``bench/gate_latency.py`` measures both paths). The
   fused weights are cached and rebuilt when a parameter changes.
 """
@@ -183,8 +183,9 @@ class RWKV7(Backbone):
         n_layers: number of blocks.
         head_size: N, channels per head (H = C / N heads).
         fused_step: use the fused inference step when autograd is off (``False`` forces the reference step).
-        script_step: run the fused step through TorchScript (about 25 % less interpreter overhead at batch 1 on
-            CPU); falls back to eager if scripting fails.
+        script_step: run the fused step through TorchScript: about 0.1 ms less per step at batch 1 on CPU once
+            warm, but the first calls pay ~0.1 s of profiling/optimisation and TorchScript is deprecated, so it is
+            opt-in; falls back to eager if scripting fails.
     """
 
     def __init__(
@@ -193,7 +194,7 @@ class RWKV7(Backbone):
         n_layers: int = 4,
         head_size: int = 16,
         fused_step: bool = True,
-        script_step: bool = True,
+        script_step: bool = False,
     ):
         super().__init__()
         if d_model <= 0 or head_size < 2 or d_model % head_size:
