@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 from typing import Any, Optional
 
+import click
 import typer
 
 from .core.config import ConfigError, load_config
@@ -247,11 +248,25 @@ def compare(results: list[Path] = typer.Argument(..., help="results.json files")
 
 
 def main(argv: list[str] | None = None) -> None:
+    """Console entry point. Errors print one clear line (set ASSCG_DEBUG=1 for the traceback)."""
+    import os
+
     try:
-        app(args=argv, prog_name="asscg")
-    except ConfigError as exc:  # pragma: no cover - defensive, most are caught above
-        typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
-        sys.exit(2)
+        code = app(args=argv, prog_name="asscg", standalone_mode=False)
+        if isinstance(code, int) and code:  # click returns the code of typer.Exit in this mode
+            sys.exit(code)
+    except typer.Exit as exc:
+        sys.exit(exc.exit_code)
+    except click.exceptions.ClickException as exc:
+        exc.show()
+        sys.exit(exc.exit_code)
+    except click.exceptions.Abort:
+        sys.exit(130)
+    except Exception as exc:
+        if os.environ.get("ASSCG_DEBUG"):
+            raise
+        typer.secho(f"error: {type(exc).__name__}: {exc}", fg=typer.colors.RED, err=True)
+        sys.exit(2 if isinstance(exc, (ConfigError, KeyError, ValueError, FileNotFoundError)) else 1)
 
 
 if __name__ == "__main__":

@@ -222,6 +222,13 @@ def _new_gate(run: Run, seed: int) -> GateNetwork:
     return GateNetwork(run.cfg.gate, a.token_dim, getattr(a, "guidance_dim", 1), a.cue_dim, len(run.action_names))
 
 
+def check_gate(run: Run, stem: Path) -> None:
+    """Refuse a checkpoint that does not fit this run's adapter and action space (raises CheckpointMismatch)."""
+    a = run.suite.adapter
+    load_gate(stem, expected={"action_space": run.space, "token_dim": a.token_dim,
+                              "guidance_dim": getattr(a, "guidance_dim", 1), "cue_dim": a.cue_dim})
+
+
 def train_sft_stage(run: Run, schedules: list[EpisodeArrays], seed: int) -> Path:
     """Stage 2: SFT on the best fixed schedule of each scene; returns the checkpoint stem."""
     stem = run.ckpt("sft", seed)
@@ -253,6 +260,7 @@ def train_rl_stage(run: Run, algo: str, seed: int) -> Path:
     if final.with_suffix(".json").exists():
         return final
     sft_stem = run.ckpt("sft", seed)
+    check_gate(run, sft_stem)
     reference, _ = load_gate(sft_stem)
     current = sft_stem
     cost_action = int(QCD.QUERY) if run.space == "qcd" else 1
@@ -301,7 +309,9 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
     e = run.cfg.eval
     split = split or e.split
     scenes = run.scenarios(split, e.max_per_type)
-    policies = list(e.policies if policies is None else policies)
+    if policies is None:  # the configured rows plus the suite's own (privileged) policies, e.g. an oracle
+        policies = list(e.policies) + [p for p in getattr(run.suite, "extra_policies", {}) if p not in e.policies]
+    policies = list(policies)
     learned = list(e.learned if learned is None else learned)
     rows: list[dict[str, Any]] = []
     matched_ratio: list[float] | None = None
@@ -315,6 +325,8 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         stems = [(s, run.ckpt(row, s)) for s in run.cfg.train.seeds if run.ckpt(row, s).with_suffix(".json").exists()]
         if not stems:
             continue
+        for _, stem in stems:  # fail here, with the mismatch named, rather than inside a worker
+            check_gate(run, stem)
         tasks = [run.task(PolicySpec("learned", row, checkpoint=str(stem), allowed_actions=run.cfg.train.allowed_actions),
                           sc, seed=0, rollout=seed) for seed, stem in stems for sc in scenes]
         eps = run.run(tasks, f"eval {row}")

@@ -4,24 +4,22 @@ It exercises the whole adapter contract cheaply and proves that the training cod
 world exists. Register it with the alias in ``configs/plugins.yaml`` (``benchmarks: synthetic: ...``) or by
 path: ``--benchmark examples/synthetic/benchmark.py:SyntheticSuite``.
 
-The world (all of it exogenous: the gate's actions do not change it):
+The world is a finite-horizon MDP whose state the gate can read (noisily) from the scene tokens:
 
-* A hidden regime ``z_t`` (4-d, norm about 1) drifts slowly and jumps to a new random regime with probability
-  ``p_jump`` per frame. Slow guidance is the regime's latent ``W z`` at query time, so its value decays as the
-  regime drifts and vanishes at a jump.
-* In *glitch windows* (start probability ``p_glitch``, 5-12 frames) the slow planner is wrong: a query returns
-  the latent of a random other regime (a hallucination), which then sits in the buffer until the next query.
-  Glitches are signalled, noisily, in the scene tokens.
-* The fast planner decodes the guidance into a regime estimate. A frame earns ``1 - |z - estimate| / delta``
-  (clipped to [0, 1]) with guidance and ``drop_value`` without. Every change of the guidance the fast planner
-  uses (a fresh query, or a switch between guidance and none) costs ``switch_cost`` that frame: replanning is
-  not free (think of the jerk of a new plan).
-* The gate sees the regime only through noisy scene tokens (plus distractor tokens and a random token mask).
+* A hidden regime ``z_t`` (4-d) drifts slowly and *jumps* to a new random regime with probability ``p_jump``
+  per frame. Slow guidance is the regime's latent ``W z`` at query time. Its value to the fast planner decays
+  with its age, ``max(0, 1 - age / decay_frames)``, and is 0 once the regime has jumped since the query.
+* *Glitches* follow a two-state Markov chain (start ``p_glitch``, stay ``glitch_stay``). A query during a glitch
+  returns the latent of a random wrong regime (a hallucination): worth 0 for as long as it stays in the buffer.
+* Without guidance (DROP) a frame is worth ``drop_value``. Every change of the guidance the fast planner uses
+  (a fresh query, or a switch between guidance and none) costs ``switch_cost`` that frame: replanning is not free.
+* The gate sees the regime through a noisy token in the latent space, the glitch through a noisy flag token,
+  and distractor tokens (with a random mask); age is its Δt feature.
 
-Score = 100 * mean per-frame value, clipped to [0, 100]. Because the world is exogenous and deterministic per
-scene, the best achievable action sequence of each scene is computed exactly by dynamic programming over
-(buffer write frame, guidance in use); ``OptimumPolicy`` (privileged) replays it, so the ``optimum`` row is the
-exact optimal score of the test scenes.
+Score = 100 * mean per-frame value, clipped to [0, 100]. Because the state (buffer age, validity, glitch,
+previous use) is finite and its dynamics are known, the Bellman-optimal *expected* score of every scenario type
+is computed exactly by backward induction (``expected_optimum``); ``OptimumPolicy`` (privileged: it reads the
+true state, never the future) plays that policy, so the ``optimum`` row is the best any causal gate can do.
 """
 
 from __future__ import annotations
@@ -50,10 +48,10 @@ GENERATOR_VERSION = 1
 
 # Per-type world parameters: the value of slow guidance and the best fixed stride differ across types.
 SCENARIO_TYPES: dict[str, dict[str, float]] = {
-    "calm": {"p_jump": 0.02, "drift": 0.004, "p_glitch": 0.010},
-    "volatile": {"p_jump": 0.08, "drift": 0.006, "p_glitch": 0.010},
-    "glitchy": {"p_jump": 0.04, "drift": 0.004, "p_glitch": 0.050},
-    "drifting": {"p_jump": 0.02, "drift": 0.030, "p_glitch": 0.015},
+    "calm": {"p_jump": 0.02, "decay_frames": 60.0, "p_glitch": 0.010, "drift": 0.004},
+    "volatile": {"p_jump": 0.08, "decay_frames": 60.0, "p_glitch": 0.010, "drift": 0.004},
+    "glitchy": {"p_jump": 0.04, "decay_frames": 60.0, "p_glitch": 0.050, "drift": 0.004},
+    "drifting": {"p_jump": 0.02, "decay_frames": 12.0, "p_glitch": 0.015, "drift": 0.02},
 }
 SPLIT_OFFSETS = {"train": 100_000, "val": 200_000, "test": 300_000}
 
@@ -63,11 +61,11 @@ class WorldParams:
     """Shared world constants (per-type parameters are in ``SCENARIO_TYPES``)."""
 
     n_frames: int = 100
-    delta: float = 0.6  # distance at which guidance is worth nothing [regime units]
     drop_value: float = 0.5  # per-frame value of the fast planner alone
+    glitch_stay: float = 0.85  # probability that a glitch continues to the next frame
     switch_cost: float = 0.12  # per-frame cost of changing the guidance in use
     obs_noise: float = 0.05  # noise of the regime token
-    glitch_signal_noise: float = 0.25  # noise of the glitch-indicator token
+    glitch_signal_noise: float = 0.1  # noise of the glitch-indicator token
     slow_work: int = 300  # iterations of the slow planner's deliberation (real compute) [-]
 
 
@@ -76,6 +74,7 @@ class SceneProcess:
     """The realised hidden process of one scene (everything exogenous)."""
 
     z: np.ndarray  # [T, Z] regime
+    jump: np.ndarray  # [T] bool, the regime jumped at t (jump[0] is False)
     glitch: np.ndarray  # [T] bool
     wrong_z: np.ndarray  # [T, Z] what a query returns during a glitch
     tokens: np.ndarray  # [T, N, D] observed tokens
@@ -105,6 +104,7 @@ class SyntheticBenchmark:
         self.W_token = self.W_latent.copy()
         self.pinv_latent = np.linalg.pinv(self.W_latent)
         self._process: SceneProcess | None = None
+        self._q_cache: dict[tuple, np.ndarray] = {}
 
     # -- scenes -------------------------------------------------------------------------------------------
     def scenarios(self, split: str) -> list[Scenario]:
@@ -130,15 +130,16 @@ class SyntheticBenchmark:
         z = np.zeros((T, Z_DIM))
         z[0] = _unit(rng)[0]
         jumps = rng.random(T) < kp["p_jump"]
+        jumps[0] = False
         steps = rng.normal(scale=kp["drift"], size=(T, Z_DIM))
         fresh = _unit(rng, T)
         for t in range(1, T):
             z[t] = fresh[t] if jumps[t] else z[t - 1] + steps[t]
         glitch = np.zeros(T, bool)
-        starts = rng.random(T) < kp["p_glitch"]
-        lengths = rng.integers(5, 13, size=T)
-        for t in np.flatnonzero(starts):
-            glitch[t : t + lengths[t]] = True
+        u = rng.random(T)
+        glitch[0] = u[0] < kp["p_glitch"]
+        for t in range(1, T):
+            glitch[t] = u[t] < (p.glitch_stay if glitch[t - 1] else kp["p_glitch"])
         wrong_z = _unit(rng, T)
         tokens = rng.normal(scale=0.3, size=(T, N_TOKENS, TOKEN_DIM))  # distractors
         tokens[:, 0] = z @ self.W_token.T + rng.normal(scale=p.obs_noise, size=(T, TOKEN_DIM))
@@ -150,12 +151,17 @@ class SyntheticBenchmark:
         tokens[bursts, 2:] += rng.normal(scale=1.5, size=(int(bursts.sum()), N_TOKENS - 2, TOKEN_DIM))
         mask = np.ones((T, N_TOKENS), bool)
         mask[:, 2:] = rng.random((T, N_TOKENS - 2)) < 0.7
-        return SceneProcess(z, glitch, wrong_z, tokens.astype(np.float32), mask)
+        return SceneProcess(z, jumps, glitch, wrong_z, tokens.astype(np.float32), mask)
 
     # -- closed loop ---------------------------------------------------------------------------------------
     def reset(self, scenario: Scenario, seed: int):
         self._scenario = scenario
         self._process = self.process(scenario)
+        self._kp = SCENARIO_TYPES[scenario.scenario_type]
+        # The world knows every answer the slow planner could give (they are a function of the process), so it
+        # can tell which query the fast planner's guidance came from: its age and validity follow.
+        self._issued = {_latent_key(self.slow_latent(self._process, w)): w for w in range(self.n_frames)}
+        self._last_jump = np.maximum.accumulate(np.where(self._process.jump, np.arange(self.n_frames), 0))
         self._t = 0
         self._prev_key: int | None = None
         self._values: list[float] = []
@@ -169,22 +175,29 @@ class SyntheticBenchmark:
         return SyntheticObservation(t, pr.tokens[t], pr.mask[t], slow_view.astype(np.float32),
                                     self._scenario.scene_id)
 
-    def frame_value(self, estimate: np.ndarray | None, t: int) -> float:
-        if estimate is None:
-            return self.params.drop_value
-        err = float(np.linalg.norm(self._process.z[t] - estimate))
-        return float(np.clip(1.0 - err / self.params.delta, 0.0, 1.0))
+    def guidance_value(self, written_at: int, t: int, glitched: bool, jumped: bool) -> float:
+        """Per-frame value at t of guidance queried at ``written_at`` (0 if hallucinated or the regime jumped)."""
+        if glitched or jumped:
+            return 0.0
+        return max(0.0, 1.0 - (t - written_at) / self._kp["decay_frames"])
 
     def step(self, plan: "SyntheticPlan") -> StepOutcome:
         if not isinstance(plan, SyntheticPlan):
             raise TypeError(f"synthetic: plan must be a SyntheticPlan, got {type(plan).__name__}")
-        t = self._t
-        value = self.frame_value(plan.estimate, t)
+        t, pr = self._t, self._process
+        if plan.key == -1:
+            value = self.params.drop_value
+        else:
+            w = self._issued.get(plan.key)
+            if w is None or w > t:
+                raise ValueError(f"synthetic scene {self._scenario.scene_id}: frame {t}: plan uses guidance "
+                                 "that the slow planner never issued")
+            value = self.guidance_value(w, t, bool(pr.glitch[w]), bool(self._last_jump[t] > w))
         cost = self.params.switch_cost if (t > 0 and plan.key != self._prev_key) else 0.0
         self._prev_key = plan.key
         self._values.append(value)
         self._costs.append(cost)
-        self._stale.append(plan.estimate is not None and value < self.params.drop_value)
+        self._stale.append(plan.key != -1 and value < self.params.drop_value)
         self._t += 1
         done = self._t >= self.n_frames
         cum = float(np.sum(self._values) - np.sum(self._costs))
@@ -209,56 +222,67 @@ class SyntheticBenchmark:
         return {"process": self._process, "benchmark": self}
 
     # -- the exact optimum ---------------------------------------------------------------------------------
-    def optimal_actions(self, scenario: Scenario, max_reuse_age: int | None = None) -> tuple[list[int], float]:
-        """Exact best action sequence of a scene and its score, by DP over (write frame w, guidance in use).
+    def q_tables(self, scenario_type: str, max_reuse_age: int | None = None) -> np.ndarray:
+        """Optimal action values by backward induction over the finite MDP.
 
-        State after frame t: the buffer was written at w (its latent is ``latent(w)``) and the fast planner used
-        either that latent (u=1) or nothing (u=0). Returns (actions, score).
+        State before frame t's action: buffer age a (0..T; index T = empty), validity ok (1 = clean and no jump
+        since the query), u (1 = the previous frame used guidance), g (1 = glitch now). Returns
+        ``Q[t, a, ok, u, g, action]`` in per-frame value units (sum over frames, not yet divided by T).
         """
-        pr = self.process(scenario)
-        T, p = self.n_frames, self.params
-        est = np.stack([self._estimate(self._slow_latent(pr, w)) for w in range(T)])  # [W, Z]
-        err = np.linalg.norm(pr.z[None, :, :] - est[:, None, :], axis=2)  # [W, T]
-        val = np.clip(1.0 - err / p.delta, 0.0, 1.0)  # value at t of the guidance written at w
-        NEG = -1e9
-        V = np.full((T, 2), NEG)  # V[w, u] after the current frame
-        V[0, 1] = val[0, 0]
-        back = []  # per frame: for each (w, u) the (prev_w, prev_u, action)
-        back.append({(0, 1): (None, None, int(QCD.QUERY))})
-        for t in range(1, T):
-            newV = np.full((T, 2), NEG)
-            arg: dict[tuple[int, int], tuple[int, int, int]] = {}
-            live = np.argwhere(V > NEG / 2)
-            for w, u in live:
-                base = V[w, u]
-                age_ok = max_reuse_age is None or (t - w) <= max_reuse_age
-                # QUERY: new write at t, guidance used, always a switch
-                cand = base + val[t, t] - p.switch_cost
-                if cand > newV[t, 1]:
-                    newV[t, 1], arg[(t, 1)] = cand, (w, u, int(QCD.QUERY))
-                if age_ok:
-                    cand = base + val[w, t] - (p.switch_cost if u == 0 else 0.0)
-                    if cand > newV[w, 1]:
-                        newV[w, 1], arg[(w, 1)] = cand, (w, u, int(QCD.CACHE))
-                cand = base + p.drop_value - (p.switch_cost if u == 1 else 0.0)
-                if cand > newV[w, 0]:
-                    newV[w, 0], arg[(w, 0)] = cand, (w, u, int(QCD.DROP))
-            V = newV
-            back.append(arg)
-        w, u = np.unravel_index(np.argmax(V), V.shape)
-        best = float(V[w, u])
-        actions = []
-        for t in range(T - 1, 0, -1):
-            pw, pu, a = back[t][(int(w), int(u))]
-            actions.append(a)
-            w, u = pw, pu
-        actions.append(int(QCD.QUERY))
-        actions.reverse()
-        return actions, float(np.clip(100.0 * best / T, 0.0, 100.0))
+        key = (scenario_type, max_reuse_age)
+        if key in self._q_cache:
+            return self._q_cache[key]
+        p, T = self.params, self.n_frames
+        kp = SCENARIO_TYPES[scenario_type]
+        pj, pg, stay, c = kp["p_jump"], kp["p_glitch"], p.glitch_stay, p.switch_cost
+        EMPTY = T
+        ages = np.arange(T + 1)
+        v_age = np.clip(1.0 - ages / kp["decay_frames"], 0.0, 1.0)
+        v_age[EMPTY] = 0.0
+        Q = np.full((T, T + 1, 2, 2, 2, 3), -np.inf)
+        V_next = np.zeros((T + 1, 2, 2, 2))  # V_{t+1}[a, ok, u, g]
+        for t in range(T - 1, -1, -1):
+            # E over the next frame's glitch (Markov in g) and jump (kills validity) of V_{t+1}.
+            def expect(age_next: int, ok_next: int, u_next: int, g_now: int) -> float:
+                pg_next = stay if g_now else pg
+                total = 0.0
+                for g2, pr_g in ((1, pg_next), (0, 1.0 - pg_next)):
+                    if ok_next:
+                        total += pr_g * ((1 - pj) * V_next[age_next, 1, u_next, g2] + pj * V_next[age_next, 0, u_next, g2])
+                    else:
+                        total += pr_g * V_next[age_next, 0, u_next, g2]
+                return total
 
-    def _slow_latent(self, pr: SceneProcess, t: int) -> np.ndarray:
+            for a in range(T + 1):
+                for ok in (0, 1):
+                    if a == EMPTY and ok:
+                        continue
+                    for u in (0, 1):
+                        for g in (0, 1):
+                            switch = c if t > 0 else 0.0
+                            nxt = min(1, T)  # age after a query: 1 at the next frame
+                            Q[t, a, ok, u, g, QCD.QUERY] = (1.0 - g) - switch + expect(nxt, 1 - g, 1, g)
+                            if a != EMPTY and (max_reuse_age is None or a <= max_reuse_age):
+                                Q[t, a, ok, u, g, QCD.CACHE] = ok * v_age[a] - (c if u == 0 and t > 0 else 0.0) + \
+                                    expect(min(a + 1, T - 1), ok, 1, g)
+                            if a != EMPTY:
+                                Q[t, a, ok, u, g, QCD.DROP] = p.drop_value - (c if u == 1 and t > 0 else 0.0) + \
+                                    expect(min(a + 1, T - 1), ok, 0, g)
+            V_next = Q[t].max(axis=-1)
+            V_next[~np.isfinite(V_next)] = 0.0
+        self._q_cache[key] = Q
+        return Q
+
+    def expected_optimum(self, scenario_type: str, max_reuse_age: int | None = None) -> float:
+        """The exact optimal expected score [0-100] of a scenario type (frame 0 is a forced QUERY)."""
+        Q = self.q_tables(scenario_type, max_reuse_age)
+        pg = SCENARIO_TYPES[scenario_type]["p_glitch"]
+        q0 = pg * Q[0, self.n_frames, 0, 0, 1, QCD.QUERY] + (1 - pg) * Q[0, self.n_frames, 0, 0, 0, QCD.QUERY]
+        return float(100.0 * q0 / self.n_frames)
+
+    def slow_latent(self, pr: SceneProcess, t: int) -> np.ndarray:
         view = pr.wrong_z[t] if pr.glitch[t] else pr.z[t]
-        return (self.W_latent @ view).astype(np.float32)
+        return slow_latent(self.W_latent, view.astype(np.float32))  # exactly what the observation carries
 
     def _estimate(self, latent: np.ndarray) -> np.ndarray:
         return self.pinv_latent @ np.asarray(latent, np.float64)
@@ -277,6 +301,15 @@ class SyntheticObservation:
 class SyntheticPlan:
     estimate: np.ndarray | None  # the fast planner's regime estimate (None without guidance)
     key: int  # identity of the guidance used (-1 for none): a change costs a replanning switch
+
+
+def slow_latent(W: np.ndarray, view: np.ndarray) -> np.ndarray:
+    """The slow planner's guidance latent for what it perceives (shared by the adapter and the world)."""
+    return (W @ np.asarray(view, np.float64)).astype(np.float32)
+
+
+def _latent_key(latent: np.ndarray) -> int:
+    return hash(np.asarray(latent, np.float32).tobytes())
 
 
 class SyntheticAdapter:
@@ -318,8 +351,8 @@ class SyntheticAdapter:
         for _ in range(self.bench.params.slow_work):
             v = m @ v
             v /= np.linalg.norm(v)
-        latent = self.bench.W_latent @ obs.slow_view
-        return Guidance(latent.astype(np.float32), f"regime {np.round(obs.slow_view, 2).tolist()}",
+        latent = slow_latent(self.bench.W_latent, obs.slow_view)
+        return Guidance(latent, f"regime {np.round(obs.slow_view, 2).tolist()}",
                         time.perf_counter() - t0, self.name)
 
     def plan_fast(self, obs: SyntheticObservation, tokens: SceneTokens, guidance: np.ndarray | None) -> SyntheticPlan:
@@ -327,11 +360,14 @@ class SyntheticAdapter:
             return SyntheticPlan(None, -1)
         estimate = self.bench._estimate(guidance)
         self._last_estimate = estimate
-        return SyntheticPlan(estimate, hash(np.asarray(guidance, np.float32).tobytes()))
+        return SyntheticPlan(estimate, _latent_key(guidance))
 
 
 class OptimumPolicy:
-    """Privileged oracle: replays the scene's exact DP-optimal action sequence (an upper bound)."""
+    """Privileged, causal oracle: reads the true state (glitch, jumps so far) and plays the Bellman-optimal action.
+
+    It never looks ahead, so its mean score estimates ``SyntheticBenchmark.expected_optimum``.
+    """
 
     name = "optimum"
     learned = False
@@ -341,14 +377,27 @@ class OptimumPolicy:
         self.max_reuse_age = max_reuse_age
 
     def reset(self, context: EpisodeContext) -> None:
-        self._scenario = context.scenario
-        self._actions: list[int] | None = None
+        self._type = context.scenario.scenario_type
+        self._Q = None
+        self._written = None  # frame of the last write and whether it was clean
+        self._used_prev = 0
 
     def act(self, inp: GateInput) -> Decision:
-        if self._actions is None:
-            bench = inp.privileged["benchmark"]
-            self._actions, _ = bench.optimal_actions(self._scenario, self.max_reuse_age)
-        return Decision(self._actions[inp.frame])
+        bench, pr = inp.privileged["benchmark"], inp.privileged["process"]
+        if self._Q is None:
+            self._Q = bench.q_tables(self._type, self.max_reuse_age)
+        t, T = inp.frame, bench.n_frames
+        if self._written is None:
+            a, ok = T, 0
+        else:
+            w, clean = self._written
+            a = t - w
+            ok = int(clean and not pr.jump[w + 1 : t + 1].any())
+        action = int(np.argmax(self._Q[t, a, ok, self._used_prev, int(pr.glitch[t])]))
+        if action == QCD.QUERY:
+            self._written = (t, not pr.glitch[t])
+        self._used_prev = 0 if action == QCD.DROP else 1
+        return Decision(action)
 
 
 class SyntheticSuite:
@@ -361,5 +410,12 @@ class SyntheticSuite:
         self.benchmark = SyntheticBenchmark(WorldParams(**world), n_train, n_val, n_test)
         self.adapter = SyntheticAdapter(self.benchmark)
         self.extra_policies = {"optimum": OptimumPolicy}
+        self.reference_scores = {"optimum_expected": self.expected_optimum}
         self.policy_params = {"difficulty": {"threshold": 0.45}, "uncertainty": {"threshold": 0.3}}
         self.runtime_defaults: dict = {}
+
+    def expected_optimum(self, split: str = "test", max_reuse_age: int | None = None) -> float:
+        """Exact optimal expected score of a split (mean over its scenes' types)."""
+        types = [s.scenario_type for s in self.benchmark.scenarios(split)]
+        per_type = {t: self.benchmark.expected_optimum(t, max_reuse_age) for t in set(types)}
+        return float(np.mean([per_type[t] for t in types]))

@@ -1,0 +1,105 @@
+"""The command line end to end on a tiny synthetic run: pipeline, resume, bad input, executors."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from asscg.cli import main
+from asscg.core.report import strip_timing
+
+TINY = [
+    "benchmark.options={n_train: 4, n_val: 2, n_test: 4, n_frames: 20, slow_work: 2}",
+    "gate.d_model=16", "gate.n_layers=1", "gate.pool_hidden=16", "gate.dt_max=20",
+    "sft.epochs=2", "sft.batch_size=4", "rl.epochs=1", "rl.batch_episodes=4",
+    "collect.rollouts=2", "collect.strides=[1,5]", "train.rounds=1", "eval.random_seeds=1",
+]
+
+
+def cli(*args) -> int:
+    try:
+        main(list(args))
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    return 0
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    assert cli("demo", "--benchmark", "synthetic", "--out", str(out), "executor=serial", *TINY) == 0
+    return out
+
+
+def test_demo_writes_every_row(tiny_run):
+    res = json.loads((tiny_run / "results.json").read_text())
+    names = {r["policy"] for r in res["rows"]}
+    expected = {"always", "never", "every_1", "every_5", "first_then_cache", "random_uniform", "random_matched",
+                "difficulty", "uncertainty", "optimum", "sft", "sft_ppo", "sft_grpo"}
+    assert expected <= names, expected - names
+    row = next(r for r in res["rows"] if r["policy"] == "always")
+    for key in ("score", "components", "query_rate", "avg_query_interval", "action_ratio", "latency_ms_per_frame",
+                "per_type", "n_scenes"):
+        assert key in row
+    assert row["query_rate"] == 1.0 and row["n_scenes"] == 4
+    assert next(r for r in res["rows"] if r["policy"] == "optimum")["privileged"]
+    assert (tiny_run / "config.yaml").exists() and (tiny_run / "score_vs_compute.png").exists()
+
+
+def test_rerun_resumes_without_recomputing(tiny_run):
+    ckpt = tiny_run / "models" / "sft_grpo_seed0.safetensors"
+    mtime = ckpt.stat().st_mtime_ns
+    assert cli("train-rl", "--benchmark", "synthetic", "--out", str(tiny_run), "executor=serial", *TINY) == 0
+    assert ckpt.stat().st_mtime_ns == mtime
+
+
+def test_bad_config_inputs_fail_clearly(tmp_path, capsys):
+    out = str(tmp_path / "o")
+    assert cli("eval", "--benchmark", "synthetic", "--out", out, "gate.widht=3") == 2
+    assert "unknown config key 'gate.widht'" in capsys.readouterr().err
+    assert cli("eval", "--benchmark", "synthetic", "--out", out, "sft.epochs=many") == 2
+    assert "'sft.epochs' expects int" in capsys.readouterr().err
+    assert cli("eval", "--benchmark", "synthetic", "--out", out, "rl.lambda_call=-0.5") == 2
+    assert "lambda_call" in capsys.readouterr().err
+    assert cli("eval", "--benchmark", "no_such_bench", "--out", out) == 2
+    assert "unknown benchmark 'no_such_bench'; known:" in capsys.readouterr().err
+
+
+def test_truncated_shard_is_named_and_nothing_is_lost(tmp_path, capsys):
+    out = tmp_path / "r"
+    assert cli("collect", "--benchmark", "synthetic", "--out", str(out), "executor=serial", "collect.chunk=4", *TINY) == 0
+    log_dir = out / "logs" / "schedules"
+    shards = sorted(log_dir.glob("*.parquet"))
+    manifest = (log_dir / "manifest.json").read_text()
+    sizes = {p.name: p.stat().st_size for p in shards}
+    victim = shards[0]
+    victim.write_bytes(victim.read_bytes()[: sizes[victim.name] // 2])
+    assert cli("train-sft", "--benchmark", "synthetic", "--out", str(out), "executor=serial", *TINY) != 0
+    assert victim.name in capsys.readouterr().err
+    assert (log_dir / "manifest.json").read_text() == manifest  # nothing rewritten
+    assert all(p.stat().st_size == sizes[p.name] for p in shards[1:])
+    assert not (out / "models").exists()
+
+
+def test_checkpoint_for_another_action_space_is_refused(tiny_run, tmp_path, capsys):
+    from asscg.core.tasks import load_gate, save_gate
+
+    model, meta = load_gate(tiny_run / "models" / "sft_seed0")
+    fake = tmp_path / "fake"
+    save_gate(fake / "models" / "sft_seed0", model, "binary")
+    assert cli("eval", "--benchmark", "synthetic", "--out", str(tmp_path / "e"), "--models", str(fake),
+               "--policy", "", "--learned", "sft", "executor=serial", *TINY) == 2
+    err = capsys.readouterr().err
+    assert "action_space" in err and "binary" in err
+
+
+def test_local_and_ray_give_identical_rows(tiny_run, tmp_path):
+    pytest.importorskip("ray")
+    rows = {}
+    for executor in ("local", "ray"):
+        out = tmp_path / executor
+        assert cli("eval", "--benchmark", "synthetic", "--out", str(out), "--models", str(tiny_run),
+                   "--policy", "every_5,random_uniform,uncertainty", "--learned", "sft_grpo",
+                   f"executor={executor}", "workers=2", *TINY) == 0
+        rows[executor] = [strip_timing(r) for r in json.loads((out / "results.json").read_text())["rows"]]
+    assert rows["local"] == rows["ray"]
