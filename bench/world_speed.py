@@ -1,7 +1,25 @@
-"""Frames per second of the nuPlan-like world with the ``idm`` planner on one core, and the share of time
-spent in metric computation (``score_episode``). Prints both and writes JSON.
+"""Speed of the nuplan_like closed-loop world with the ``idm`` planner on one core (GitHub issue 3).
 
-    .venv/bin/python bench/world_speed.py --seeds 1 --out bench/results/world_speed.json
+``--seeds`` scenes per scenario type (default one: the first ``val`` seed, 10000; ``--seed`` to change), run in this process
+with one torch thread. Per scene it times separately:
+
+- ``setup_s``: ``benchmark.reset`` (scene generation, lane sampling, the 2 s warm-up under the warm-up controller);
+- ``loop_s``: the 150 decision frames: planner (``planner_s``: observation -> trajectory) + world step (tracker,
+  highway-env traffic, collision and red-light checks, recording) + building the next frozen observation;
+- ``metric_s``: ``benchmark.score()`` (all nuPlan metrics and their running per-frame values, pure functions over
+  the recorded states).
+
+The expert rollout each scene needs as its progress reference is computed (or read from the cache) *before*
+timing: it is a one-off per scene, cached on disk. Reported:
+
+- ``fps_world_and_idm`` = frames / sum(loop_s): frames per second of world + idm;
+- ``fps_including_setup_and_metrics`` = frames / sum(setup_s + loop_s + metric_s);
+- ``metric_share`` = sum(metric_s) / sum(setup_s + loop_s + metric_s): share of an episode's time spent in
+  metric computation; ``planner_share`` and ``setup_share`` likewise.
+
+    .venv/bin/python bench/world_speed.py --out bench/results/world_speed.json [--repeat 2] [--seed 10000] [--seeds 1]
+
+Run it on an otherwise idle core; on a shared machine the fps are a lower bound (the shares are less affected).
 """
 
 from __future__ import annotations
@@ -9,60 +27,80 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import platform
+import sys
 import time
 from pathlib import Path
 
-import numpy as np
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from asscg.adapters.nuplan_like.benchmark import NuplanLikeBenchmark  # noqa: E402
+from asscg.adapters.nuplan_like.planners import PlannerAdapter, make_planner  # noqa: E402
+from asscg.adapters.nuplan_like.scenarios import GENERATOR_VERSION, SCENARIO_TYPES  # noqa: E402
+from asscg.core.protocols import Scenario  # noqa: E402
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--seeds", type=int, default=1, help="seeds per scenario type")
-    ap.add_argument("--types", default="all")
+def run_scene(bench: NuplanLikeBenchmark, stype: str, seed: int, planner: str = "idm") -> dict:
+    sc = Scenario(f"{stype}/{seed}", stype, seed, "bench")
+    bench.expert_record(sc)  # the progress reference: computed or cached before timing
+    adapter = PlannerAdapter(make_planner(planner), bench.privileged_state)
+    t0 = time.perf_counter()
+    obs = bench.reset(sc, 0)
+    adapter.reset(sc)
+    t1 = time.perf_counter()
+    planner_s, frames, done = 0.0, 0, False
+    while not done:
+        tp = time.perf_counter()
+        plan = adapter.plan_fast(obs, None, None)
+        planner_s += time.perf_counter() - tp
+        out = bench.step(plan)
+        obs, done = out.observation, out.done
+        frames += 1
+    t2 = time.perf_counter()
+    result = bench.score()
+    t3 = time.perf_counter()
+    return {"type": stype, "seed": seed, "agents": len(bench.world.agents), "setup_s": t1 - t0, "loop_s": t2 - t1,
+            "planner_s": planner_s, "metric_s": t3 - t2, "frames": frames, "score": float(result.score)}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="bench/results/world_speed.json")
-    args = ap.parse_args()
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    from asscg.adapters.nuplan_like.metrics import score_episode
-    from asscg.adapters.nuplan_like.observation import build_observation
-    from asscg.adapters.nuplan_like.planners import make_planner
-    from asscg.adapters.nuplan_like.scenarios import SCENARIO_TYPES, generate
-    from asscg.adapters.nuplan_like.states import ExpertRoute
-    from asscg.adapters.nuplan_like.world import NuplanLikeWorld
+    ap.add_argument("--seed", type=int, default=10_000, help="first seed (10000: val, whose experts are cached)")
+    ap.add_argument("--seeds", type=int, default=1, help="seeds per scenario type")
+    ap.add_argument("--types", default="all", help="comma-separated scenario types")
+    ap.add_argument("--repeat", type=int, default=1, help="runs per scene; the fastest is kept")
+    ap.add_argument("--planner", default="idm")
+    args = ap.parse_args(argv)
+    try:
+        import torch
 
-    types = SCENARIO_TYPES if args.types == "all" else args.types.split(",")
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+    bench = NuplanLikeBenchmark()
     rows = []
-    for t in types:
-        for seed in range(args.seeds):
-            t0 = time.perf_counter()
-            world = NuplanLikeWorld(generate(t, seed), f"{t}/{seed}")
-            t1 = time.perf_counter()
-            planner = make_planner("idm")
-            planner.reset(None)
-            t_plan = 0.0
-            while not world.done:
-                a = time.perf_counter()
-                plan = planner.plan(build_observation(world))
-                t_plan += time.perf_counter() - a
-                world.step(plan)
-            t2 = time.perf_counter()
-            score_episode(world.episode_states(), world.lane_map(), ExpertRoute())
-            t3 = time.perf_counter()
-            rows.append({"type": t, "seed": seed, "agents": len(world.agents), "setup_s": t1 - t0,
-                         "loop_s": t2 - t1, "planner_s": t_plan, "metric_s": t3 - t2, "frames": world.n_frames})
-            print(f"{t:55s} agents={len(world.agents):3d} fps={world.n_frames / (t2 - t1):6.1f} "
-                  f"metric={t3 - t2:.3f}s", flush=True)
-    frames = sum(r["frames"] for r in rows)
-    loop = sum(r["loop_s"] for r in rows)
-    setup = sum(r["setup_s"] for r in rows)
-    metric = sum(r["metric_s"] for r in rows)
-    planner = sum(r["planner_s"] for r in rows)
-    total = loop + setup + metric
-    summary = {"frames": frames, "fps_world_and_idm": frames / loop, "fps_including_setup_and_metrics": frames / total,
-               "metric_share": metric / total, "planner_share": planner / total, "setup_share": setup / total,
-               "mean_agents": float(np.mean([r["agents"] for r in rows]))}
+    types = SCENARIO_TYPES if args.types == "all" else tuple(args.types.split(","))
+    for stype, seed in [(t, args.seed + i) for t in types for i in range(args.seeds)]:
+        runs = [run_scene(bench, stype, seed, args.planner) for _ in range(max(1, args.repeat))]
+        best = min(runs, key=lambda r: r["setup_s"] + r["loop_s"] + r["metric_s"])
+        rows.append(best)
+        print(f"{stype:56s} agents {best['agents']:3d}  setup {best['setup_s']:.2f} s  loop {best['loop_s']:.2f} s "
+              f"(planner {best['planner_s']:.2f})  metrics {best['metric_s']:.2f} s  -> "
+              f"{best['frames'] / best['loop_s']:.1f} fps", flush=True)
+    tot = {k: sum(r[k] for r in rows) for k in ("setup_s", "loop_s", "planner_s", "metric_s", "frames", "agents")}
+    episode_s = tot["setup_s"] + tot["loop_s"] + tot["metric_s"]
+    summary = {"planner": args.planner, "generator_version": GENERATOR_VERSION, "frames": tot["frames"],
+               "fps_world_and_idm": tot["frames"] / tot["loop_s"],
+               "fps_including_setup_and_metrics": tot["frames"] / episode_s,
+               "metric_share": tot["metric_s"] / episode_s, "planner_share": tot["planner_s"] / episode_s,
+               "setup_share": tot["setup_s"] / episode_s, "mean_agents": tot["agents"] / len(rows),
+               "load_average_1min": os.getloadavg()[0], "cpu_count": os.cpu_count(), "python": platform.python_version()}
     print(json.dumps(summary, indent=1))
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps({"summary": summary, "rows": rows}, indent=1))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"summary": summary, "rows": rows}, indent=1) + "\n")
+    return summary
 
 
 if __name__ == "__main__":

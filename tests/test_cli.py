@@ -103,3 +103,43 @@ def test_local_and_ray_give_identical_rows(tiny_run, tmp_path):
                    f"executor={executor}", "workers=2", *TINY) == 0
         rows[executor] = [strip_timing(r) for r in json.loads((out / "results.json").read_text())["rows"]]
     assert rows["local"] == rows["ray"]
+
+
+PLUGIN = '''
+"""A third-party adapter kept outside the package: the synthetic planner with a lazier slow branch."""
+
+
+class LazySlow:
+    def __init__(self, benchmark, **options):
+        import sys
+
+        mod = sys.modules[type(benchmark).__module__]
+        self.inner = mod.SyntheticAdapter(benchmark)
+        self.name, self.token_dim, self.guidance_dim, self.cue_dim = "lazy", 8, 8, 0
+        self.calls = 0
+
+    def reset(self, scenario):
+        self.inner.reset(scenario)
+
+    def encode(self, obs):
+        return self.inner.encode(obs)
+
+    def cues(self, obs, tokens):
+        return self.inner.cues(obs, tokens)
+
+    def query_slow(self, obs, tokens):
+        return self.inner.query_slow(obs, tokens)
+
+    def plan_fast(self, obs, tokens, guidance):
+        return self.inner.plan_fast(obs, tokens, guidance)
+'''
+
+
+def test_out_of_tree_adapter_by_path(tmp_path):
+    plugin = tmp_path / "my_adapter.py"
+    plugin.write_text(PLUGIN)
+    out = tmp_path / "e"
+    assert cli("eval", "--benchmark", "synthetic", "--out", str(out), "--policy", "every_5", "--learned", "",
+               "executor=serial", f"benchmark.adapter={plugin}:LazySlow", *TINY) == 0
+    row = json.loads((out / "results.json").read_text())["rows"][0]
+    assert row["policy"] == "every_5" and row["query_rate"] == pytest.approx(0.2)

@@ -1,10 +1,15 @@
-# Quick end-to-end demo on the synthetic benchmark (2 CPU cores, a few minutes).
+# Quick end-to-end demo on the synthetic benchmark: every stage, every row, a few minutes on 2 CPU cores.
+# The acceptance figures use configs/synthetic/full.yaml (more scenes, rounds and three training seeds).
 benchmark:
   name: synthetic
-  options: {n_train: 48, n_val: 16, n_test: 48}
+  options: {n_train: 32, n_val: 16, n_test: 32}
 gate: {backbone: rwkv7, d_model: 32, n_layers: 2, head_size: 16, pool_hidden: 32, dt_max: 100.0}
-sft: {epochs: 30, batch_size: 16}
-rl: {epochs: 4, batch_episodes: 16}
+# Few scenes: a higher learning rate than the paper's 3e-4 so that SFT converges in a few hundred steps.
+sft: {lr: 0.001, epochs: 30, batch_size: 8}
+# gamma = 1: the cumulative-value potential then telescopes exactly to the score (paper: "with gamma ~ 1").
+rl: {gamma: 1.0, lr: 0.001, epochs: 6, batch_episodes: 32}
+# More exploration than the paper's eps 0.02-0.12: the SFT gate is confident and the world is small.
+behaviour: {eps_low: 0.05, eps_high: 0.2}
 collect: {rollouts: 6}
 train: {seeds: [0], algos: [grpo, ppo], rounds: 2}
 eval: {random_seeds: 2}

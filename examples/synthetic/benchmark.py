@@ -160,7 +160,9 @@ class SyntheticBenchmark:
         self._kp = SCENARIO_TYPES[scenario.scenario_type]
         # The world knows every answer the slow planner could give (they are a function of the process), so it
         # can tell which query the fast planner's guidance came from: its age and validity follow.
-        self._issued = {_latent_key(self.slow_latent(self._process, w)): w for w in range(self.n_frames)}
+        self._issued: dict[int, int] = {}
+        for w in range(self.n_frames):  # latents are unique while the regime drifts (drift > 0)
+            self._issued.setdefault(_latent_key(self.slow_latent(self._process, w)), w)
         self._last_jump = np.maximum.accumulate(np.where(self._process.jump, np.arange(self.n_frames), 0))
         self._t = 0
         self._prev_key: int | None = None

@@ -11,14 +11,6 @@ from asscg.core.backbones.transformer import Transformer
 SIZES = dict(d_model=64, n_layers=4, head_size=16)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # Tiny tensors gain nothing from intra-op threads, and on a shared machine extra threads only contend.
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def _perturbed(name: str, seed: int = 0, **kwargs) -> Backbone:
     """A backbone whose zero-initialised matrices (RWKV output/FFN value, LoRA first stages) are made non-zero, so

@@ -13,14 +13,6 @@ from asscg.core.gate_io import GateBatch, GateFrame
 D, G, C, A = 24, 16, 5, 3
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # Tiny tensors gain nothing from intra-op threads, and on a shared machine extra threads only contend.
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def _batch(b: int = 2, t: int = 30, n: int = 7, seed: int = 0, cue_dim: int = C) -> GateBatch:
     g = torch.Generator().manual_seed(seed)

@@ -23,14 +23,6 @@ from asscg.core.train.rl import (
 D, N, G = 8, 3, 4
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    # Tiny models on shared cores: intra-op threads only spin against each other (10x slower under load).
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 # --------------------------------------------------------------------------- pure functions
 

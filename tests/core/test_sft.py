@@ -12,14 +12,6 @@ from asscg.core.train.sft import SFTConfig, best_schedule_labels, class_weights,
 D, N, G = 8, 3, 4
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    # Tiny models on shared cores: intra-op threads only spin against each other (10x slower under load).
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def episode(action, tokens=None, *, scene="s0", policy="every_1", score=50.0, forced=None):
     action = np.asarray(action, np.int64)

@@ -224,6 +224,13 @@ class NuplanLikeBenchmark:
         per_frame = {k: np.asarray(v, dtype=np.float64)[1:] for k, v in result.per_frame.items()}
         return ScoreBreakdown(float(np.clip(result.score, 0.0, 100.0)), components, per_frame=per_frame)
 
+    def save_episode(self, episode_record: Any, out_dir: str | os.PathLike) -> Path:
+        """Write the episode just run as ``out_dir/<episode id>.parquet`` (``asscg.adapters.nuplan_like.episodes``;
+        schema in ``docs/nuplan_like.md``). Call it in the process that ran the episode, before the next reset."""
+        from .episodes import save_episode
+
+        return save_episode(self, episode_record, out_dir)
+
     def shaping(self, components: Sequence[Mapping[str, float]]) -> ShapingTerms:
         from .metrics import shaping_terms
 
