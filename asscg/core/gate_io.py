@@ -77,6 +77,17 @@ class GateFrame:
     cues: torch.Tensor
 
     @classmethod
+    def stack(cls, inputs: Sequence[GateInput]) -> "GateFrame":
+        """One frame of B episodes from their gate inputs (same token count and sizes)."""
+        return cls(
+            tokens=torch.from_numpy(np.stack([i.tokens.tokens for i in inputs]).astype(np.float32, copy=False)),
+            mask=torch.from_numpy(np.stack([i.tokens.mask for i in inputs])),
+            buffer=torch.from_numpy(np.stack([np.asarray(i.buffer_latent, np.float32) for i in inputs])),
+            dt=torch.tensor([float(i.dt) for i in inputs]),
+            cues=torch.from_numpy(np.stack([np.asarray(i.cues.vector, np.float32) for i in inputs])),
+        )
+
+    @classmethod
     def from_input(cls, inp: GateInput) -> "GateFrame":
         return cls(
             tokens=torch.from_numpy(np.ascontiguousarray(inp.tokens.tokens))[None],

@@ -31,7 +31,7 @@ from .report import aggregate, write_results
 from .runtime import RuntimeConfig
 from .sampling import BehaviourConfig
 from .suite import make_suite
-from .tasks import EpisodeTask, PolicySpec, load_gate, run_task, save_gate
+from .tasks import EpisodeTask, GroupTask, PolicySpec, load_gate, run_group_task, run_task, save_gate
 from .train.rl import RLConfig, train_rl
 from .train.sft import SFTConfig, best_schedule_labels, train_sft
 
@@ -186,14 +186,27 @@ def _runtime_dict(rt: RuntimeConfig) -> dict[str, Any]:
     return {f.name: getattr(rt, f.name) for f in dataclasses.fields(rt) if getattr(rt, f.name) != getattr(default, f.name)}
 
 
-def _collect(run: Run, log_dir: Path, tasks: list[EpisodeTask], desc: str) -> list[EpisodeArrays]:
+def _episode_ids(task) -> list[str]:
+    if isinstance(task, GroupTask):
+        return [f"{task.scenario.scene_id}/{task.policy.name}/{r}" for r in task.rollouts]
+    return [f"{task.scenario.scene_id}/{task.policy.name}/{task.rollout}"]
+
+
+def _collect(run: Run, log_dir: Path, tasks: list, desc: str) -> list[EpisodeArrays]:
     """Run tasks that keep features and log their arrays; skips episodes already in the log (resume)."""
     done = completed_episode_ids(log_dir) if log_dir.exists() else set()
-    todo = [t for t in tasks if f"{t.scenario.scene_id}/{t.policy.name}/{t.rollout}" not in done]
+    todo = [t for t in tasks if not set(_episode_ids(t)) <= done]
     n_failed = 0
+    group = bool(todo) and isinstance(todo[0], GroupTask)
+    chunk = max(1, run.cfg.collect.chunk // (len(todo[0].rollouts) if group else 1))
     with RolloutWriter(log_dir) as writer:
-        for i in range(0, len(todo), run.cfg.collect.chunk):
-            for ep, arrays in run.run(todo[i : i + run.cfg.collect.chunk], f"{desc} {i}/{len(todo)}"):
+        for i in range(0, len(todo), chunk):
+            batch = todo[i : i + chunk]
+            if group:
+                results = [x for xs in run.executor.map(run_group_task, batch, desc=f"{desc} {i}/{len(todo)}") for x in xs]
+            else:
+                results = run.run(batch, f"{desc} {i}/{len(todo)}")
+            for ep, arrays in results:
                 if arrays is None:
                     n_failed += 1
                     log.warning("episode %s failed and is not logged: %s", ep.episode_id, ep.result.reason)
@@ -201,7 +214,7 @@ def _collect(run: Run, log_dir: Path, tasks: list[EpisodeTask], desc: str) -> li
                 writer.add(arrays)
     if n_failed:
         log.warning("%s: %d episodes failed", desc, n_failed)
-    wanted = {f"{t.scenario.scene_id}/{t.policy.name}/{t.rollout}" for t in tasks}
+    wanted = {eid for t in tasks for eid in _episode_ids(t)}
     return [e for e in read_episodes(log_dir) if e.episode_id in wanted]
 
 
@@ -248,8 +261,11 @@ def collect_behaviour(run: Run, stem: Path, tag: str, seed: int, round_idx: int)
     spec = PolicySpec("learned", tag, checkpoint=str(stem), sample=True,
                       behaviour=dataclasses.asdict(run.cfg.behaviour), allowed_actions=run.cfg.train.allowed_actions)
     scenes = run.scenarios(c.split, c.max_per_type)
-    tasks = [run.task(spec, s, seed=seed * 1_000_003 + round_idx * 10_007 + r, rollout=r, keep=True, salt=11)
-             for s in scenes for r in range(c.rollouts)]
+    b = run.cfg.benchmark
+    # The R rollouts of a scene run in lockstep: one batched gate call per frame for all of them.
+    tasks = [GroupTask(b.name, b.options, b.adapter, spec, s,
+                       tuple(seed * 1_000_003 + round_idx * 10_007 + r for r in range(c.rollouts)),
+                       tuple(range(c.rollouts)), _runtime_dict(run.cfg.runtime), True, 11) for s in scenes]
     return _collect(run, run.out / "logs" / f"{tag}_seed{seed}_round{round_idx}", tasks, f"{tag} round {round_idx}")
 
 

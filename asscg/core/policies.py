@@ -189,22 +189,39 @@ class LearnedGate:
         self.force_query_on_empty = force_query_on_empty
 
     def reset(self, context: EpisodeContext) -> None:
-        self.state = self.model.initial_state(1)
-        self.rng = _seeded_rng(context, self.salt)
+        self.reset_batch([context])
+
+    def act(self, inp: GateInput) -> Decision:
+        return self.act_batch({0: inp})[0]
+
+    def reset_batch(self, contexts: Sequence[EpisodeContext]) -> None:
+        """Start len(contexts) episodes stepped together (``asscg.core.runner.run_episodes_lockstep``)."""
+        self.state = self.model.initial_state(len(contexts))
+        self.rngs = [_seeded_rng(c, self.salt) for c in contexts]
+        self._last: list[GateInput | None] = [None] * len(contexts)
 
     @torch.inference_mode()
-    def act(self, inp: GateInput) -> Decision:
-        logits, _, self.state = self.model.step(GateFrame.from_input(inp), self.state)
-        logits = logits[0].double().numpy()
-        allowed = self.allowed.copy()
-        if inp.buffer_empty and self.force_query_on_empty:
-            allowed[:] = False
-            allowed[int(QCD.QUERY)] = True
-        if self.sample:
-            s = sample_action(logits, self.behaviour, self.rng, allowed)
-            extras = {"h_norm": s.h_norm, "temperature": s.temperature, "epsilon": s.epsilon}
-            return Decision(int(s.action), float(s.log_prob), tuple(map(float, s.probs)), extras)
-        return Decision(int(greedy_action(logits, allowed)))
+    def act_batch(self, inputs: dict[int, GateInput]) -> dict[int, Decision]:
+        """One recurrent step for every episode slot; ``inputs`` holds the slots still running."""
+        for slot, inp in inputs.items():
+            self._last[slot] = inp
+        # Finished slots repeat their last input to keep the batched state aligned; their outputs are unused.
+        frame = GateFrame.stack([inp if inp is not None else next(iter(inputs.values())) for inp in self._last])
+        logits, _, self.state = self.model.step(frame, self.state)
+        logits = logits.double().numpy()
+        out = {}
+        for slot, inp in inputs.items():
+            allowed = self.allowed.copy()
+            if inp.buffer_empty and self.force_query_on_empty:
+                allowed[:] = False
+                allowed[int(QCD.QUERY)] = True
+            if self.sample:
+                s = sample_action(logits[slot], self.behaviour, self.rngs[slot], allowed)
+                extras = {"h_norm": s.h_norm, "temperature": s.temperature, "epsilon": s.epsilon}
+                out[slot] = Decision(int(s.action), float(s.log_prob), tuple(map(float, s.probs)), extras)
+            else:
+                out[slot] = Decision(int(greedy_action(logits[slot], allowed)))
+        return out
 
 
 _EVERY_K = re.compile(r"^every_(\d+)$")

@@ -5,15 +5,15 @@ Closed loop, per frame: land finished slow calls -> encode -> cues -> gate -> re
 A slow failure falls back to CACHE (within the reuse age) or DROP; a failure of the fast planner, the encoder or
 the world ends the episode, which is recorded as failed (score 0) with its reason, never dropped.
 
-Latency: ``frame_s`` is the planner's end-to-end wall time for the frame (encode + cues + gate + the slow call
-when the loop waits for it + fast plan), measured with ``time.perf_counter``; the world step is timed separately
-(``step_s``) because it is the simulator, not the planner.
+Latency: ``frame_s`` is the planner's end-to-end time for the frame (encode + cues + gate + the slow call when
+the loop waits for it + fast plan), each part measured with ``time.perf_counter``; the world step is timed
+separately (``step_s``) because it is the simulator, not the planner.
 """
 
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -68,8 +68,89 @@ def run_episode(
         runtime: slow execution mode, delays, timeout and maximum reuse age [frames].
         keep_features: keep the gate's inputs per frame (needed to log training data).
     """
-    ep = EpisodeRecord(episode_id(scenario, policy.name, rollout), scenario.scene_id, scenario.scenario_type,
-                       scenario.split, policy.name, rollout, seed, meta={"runtime": runtime.mode,
+    steps = episode_steps(benchmark, adapter, scenario, policy_name=policy.name, seed=seed, rollout=rollout,
+                          runtime=runtime, keep_features=keep_features, privileged=policy.privileged)
+    try:
+        policy.reset(EpisodeContext(scenario, seed, benchmark.n_frames))
+        inp = next(steps)
+    except StopIteration as stop:
+        return stop.value
+    except Exception as exc:  # a policy that cannot start: the episode is recorded as failed
+        return _driver_failure(steps, exc)
+    while True:
+        try:
+            t0 = time.perf_counter()
+            decision = policy.act(inp)
+            gate_s = time.perf_counter() - t0
+        except Exception as exc:
+            return _driver_failure(steps, exc)
+        try:
+            inp = steps.send((decision, gate_s))
+        except StopIteration as stop:
+            return stop.value
+
+
+def run_episodes_lockstep(
+    worlds: Sequence[tuple[ClosedLoopBenchmark, ClosedLoopAdapter]],
+    policy: Any,
+    scenario: Scenario,
+    *,
+    seeds: Sequence[int],
+    rollouts: Sequence[int],
+    runtime: RuntimeConfig = RuntimeConfig(),
+    keep_features: bool = False,
+) -> list[EpisodeRecord]:
+    """Run several rollouts of one scene in lockstep, one batched gate call per frame for all of them.
+
+    Each rollout needs its own (benchmark, adapter) pair (e.g. deep copies). ``policy`` must offer
+    ``reset_batch(contexts)`` and ``act_batch({slot: GateInput}) -> {slot: Decision}`` (``LearnedGate`` does);
+    results equal ``run_episode`` per rollout up to float rounding of the batched network.
+    """
+    if not (len(worlds) == len(seeds) == len(rollouts)):
+        raise ValueError("run_episodes_lockstep: worlds, seeds and rollouts must have the same length")
+    gens = [episode_steps(b, a, scenario, policy_name=policy.name, seed=s, rollout=r, runtime=runtime,
+                          keep_features=keep_features, privileged=policy.privileged)
+            for (b, a), s, r in zip(worlds, seeds, rollouts)]
+    results: dict[int, EpisodeRecord] = {}
+    pending: dict[int, GateInput] = {}
+    policy.reset_batch([EpisodeContext(scenario, s, worlds[0][0].n_frames) for s in seeds])
+    for i, g in enumerate(gens):
+        try:
+            pending[i] = next(g)
+        except StopIteration as stop:
+            results[i] = stop.value
+    while pending:
+        try:
+            t0 = time.perf_counter()
+            decisions = policy.act_batch(pending)
+            gate_s = (time.perf_counter() - t0) / len(pending)  # the batched call's cost, shared
+        except Exception as exc:
+            for i in list(pending):
+                results[i] = _driver_failure(gens[i], exc)
+            break
+        for i in list(pending):
+            try:
+                pending[i] = gens[i].send((decisions[i], gate_s))
+            except StopIteration as stop:
+                results[i] = stop.value
+                del pending[i]
+    return [results[i] for i in range(len(gens))]
+
+
+def _driver_failure(steps, exc: Exception) -> EpisodeRecord:
+    try:
+        steps.throw(exc)
+    except StopIteration as stop:
+        return stop.value
+    raise RuntimeError("episode generator did not finish after a policy failure")  # pragma: no cover
+
+
+def episode_steps(benchmark, adapter, scenario: Scenario, *, policy_name: str, seed: int, rollout: int,
+                  runtime: RuntimeConfig, keep_features: bool, privileged: bool):
+    """The episode loop as a generator: yields each frame's ``GateInput``, receives ``(Decision, gate_s)``,
+    returns the finished ``EpisodeRecord``. ``run_episode`` and ``run_episodes_lockstep`` drive it."""
+    ep = EpisodeRecord(episode_id(scenario, policy_name, rollout), scenario.scene_id, scenario.scenario_type,
+                       scenario.split, policy_name, rollout, seed, meta={"runtime": runtime.mode,
                                                                          "delay_frames": runtime.delay_frames})
     buffer = GuidanceBuffer(adapter.guidance_dim, runtime.max_reuse_age)
     slow = SlowExecutor(runtime)
@@ -77,10 +158,14 @@ def run_episode(
     try:
         obs = benchmark.reset(scenario, seed)
         adapter.reset(scenario)
-        policy.reset(EpisodeContext(scenario, seed, benchmark.n_frames))
         for t in range(benchmark.n_frames):
-            rec, obs, done, failure = _closed_loop_frame(benchmark, adapter, policy, buffer, slow, obs, t,
-                                                         keep_features)
+            frame = _frame_begin(benchmark, adapter, buffer, slow, obs, t, keep_features, privileged)
+            if isinstance(frame, str):
+                failure = frame
+                break
+            rec, inp, tokens = frame
+            decision, rec.gate_s = yield inp
+            obs, done, failure = _frame_end(benchmark, adapter, buffer, slow, obs, t, rec, inp, tokens, decision)
             ep.frames.append(rec)
             if failure or done:
                 break
@@ -122,8 +207,8 @@ def _fallback(buffer: GuidanceBuffer, t: int) -> str:
     return "drop"
 
 
-def _closed_loop_frame(benchmark, adapter, policy, buffer, slow, obs, t, keep_features):
-    t_frame = time.perf_counter()
+def _frame_begin(benchmark, adapter, buffer, slow, obs, t, keep_features, privileged):
+    """Land finished slow calls, encode, collect cues: -> (record, GateInput, tokens), or a failure string."""
     rec = FrameRecord(frame=t, proposed=-1, action=-1)
     # Guidance that finishes on a worker lands here; its compute happened off the loop thread.
     _land(buffer, slow.poll(t), rec, timed=False)
@@ -136,39 +221,49 @@ def _closed_loop_frame(benchmark, adapter, policy, buffer, slow, obs, t, keep_fe
             raise ContractError(f"{adapter.name}: SceneTokens.tokens has {tokens.tokens.shape[1]} features, "
                                 f"adapter.token_dim is {adapter.token_dim}")
     except Exception as exc:
-        return rec, obs, True, f"frame {t}: encoder failed: {type(exc).__name__}: {exc}"
+        return f"frame {t}: encoder failed: {type(exc).__name__}: {exc}"
     dt = buffer.age(t) or 0
-    inp = GateInput(t, tokens, buffer.reference(), buffer.empty, dt, cues, _privileged(benchmark, policy))
-    t0 = time.perf_counter()
-    decision = policy.act(inp)
-    rec.gate_s = time.perf_counter() - t0
+    priv = None
+    if privileged:
+        getter = getattr(benchmark, "privileged_state", None)
+        if getter is None:
+            raise ContractError(f"a privileged policy needs benchmark {getattr(benchmark, 'name', '?')!r} "
+                                "to provide privileged_state()")
+        priv = getter()
+    inp = GateInput(t, tokens, buffer.reference(), buffer.empty, dt, cues, priv)
+    rec.signals = dict(cues.signals)
+    if keep_features:
+        rec.tokens, rec.mask = tokens.tokens, tokens.mask
+        rec.buffer_latent, rec.dt, rec.cues = buffer.reference().copy(), dt, cues.vector
+    return rec, inp, tokens
+
+
+def _frame_end(benchmark, adapter, buffer, slow, obs, t, rec, inp, tokens, decision):
+    """Resolve the decision, run the slow (QUERY only) and fast planners, step the world."""
     resolution = buffer.resolve(decision.action, t)
     rec.proposed, rec.action, rec.forced = int(resolution.proposed), int(resolution.applied), resolution.reason
     rec.log_prob, rec.probs = decision.log_prob, decision.probs
     rec.h_norm = float(decision.extras.get("h_norm", 0.0))
     rec.temperature = float(decision.extras.get("temperature", 1.0))
     rec.epsilon = float(decision.extras.get("epsilon", 0.0))
-    rec.signals = dict(cues.signals)
-    if keep_features:
-        rec.tokens, rec.mask = tokens.tokens, tokens.mask
-        rec.buffer_latent, rec.dt, rec.cues = buffer.reference().copy(), dt, cues.vector
-
     used = {QCD.CACHE: "cache", QCD.DROP: "drop"}.get(QCD(rec.action), "fresh")
-    parallel_s = 0.0  # slow time spent on the loop thread that a parallel worker would hide (delayed mode)
+    blocked_s = 0.0  # slow time the control loop waited for
     if rec.action == QCD.QUERY:
         query = lambda: adapter.query_slow(obs, tokens)  # noqa: E731 - bound to this frame's inputs
         if slow.config.mode == "sync":
             res = slow.call_now(query, t)
+            blocked_s = res.wall_s
             _land(buffer, [res], rec)
             used = "fresh" if res.guidance is not None else _fallback(buffer, t)
         elif slow.pending:
             rec.slow_pending = True
             used = _fallback(buffer, t)
         else:
-            res, parallel_s = slow.submit(query, t)
-            rec.slow_s += parallel_s
+            # delayed mode computes on this thread; a parallel worker would hide that time, so it is not blocked_s
+            res, loop_s = slow.submit(query, t)
+            rec.slow_s += loop_s
             if res is not None:  # delayed mode with delay 0: the loop did wait for it, as in sync mode
-                parallel_s = 0.0
+                blocked_s = loop_s
                 _land(buffer, [res], rec, timed=False)
                 used = "fresh" if res.guidance is not None else _fallback(buffer, t)
             else:
@@ -181,17 +276,19 @@ def _closed_loop_frame(benchmark, adapter, policy, buffer, slow, obs, t, keep_fe
         plan = adapter.plan_fast(obs, tokens, guidance)
         rec.fast_s = time.perf_counter() - t0
     except Exception as exc:
-        return rec, obs, True, f"frame {t}: fast planner failed: {type(exc).__name__}: {exc}"
-    # Planner latency: what the control loop waited for (not the simulator, not slow work a worker would hide).
-    rec.frame_s = time.perf_counter() - t_frame - parallel_s
+        return obs, True, f"frame {t}: fast planner failed: {type(exc).__name__}: {exc}"
+    # Planner latency = what the control loop waits for: encoder + cues + gate + blocking slow call + fast plan
+    # (not the simulator, not slow work a worker hides). Summed from parts because a lockstep driver interleaves
+    # episodes; the gate's time is the driver's (a batched gate call is shared between episodes).
+    rec.frame_s = rec.encode_s + rec.gate_s + blocked_s + rec.fast_s
     try:
         t0 = time.perf_counter()
         outcome = benchmark.step(plan)
         rec.step_s = time.perf_counter() - t0
     except Exception as exc:
-        return rec, obs, True, f"frame {t}: world step failed: {type(exc).__name__}: {exc}"
+        return obs, True, f"frame {t}: world step failed: {type(exc).__name__}: {exc}"
     rec.components = dict(outcome.components)
-    return rec, outcome.observation, bool(outcome.done), ""
+    return outcome.observation, bool(outcome.done), ""
 
 
 def episode_arrays(benchmark: ClosedLoopBenchmark, ep: EpisodeRecord) -> EpisodeArrays:

@@ -17,7 +17,7 @@ from .gate import GateConfig, GateNetwork
 from .policies import LearnedGate, make_policy
 from .protocols import Scenario
 from .records import EpisodeArrays, EpisodeRecord
-from .runner import episode_arrays, run_episode, run_scene
+from .runner import episode_arrays, run_episode, run_episodes_lockstep, run_scene
 from .runtime import RuntimeConfig
 from .sampling import BehaviourConfig
 from .suite import make_suite
@@ -56,6 +56,23 @@ class EpisodeTask:
     scenario: Scenario
     seed: int
     rollout: int
+    runtime: Mapping[str, Any] = field(default_factory=dict)
+    keep_features: bool = False
+    salt: int = 3
+
+
+@dataclass(frozen=True)
+class GroupTask:
+    """Several rollouts of one scene with one learned policy, stepped in lockstep (one batched gate call per
+    frame). ``seeds[i]`` / ``rollouts[i]`` belong to rollout i; other fields as in ``EpisodeTask``."""
+
+    suite: str
+    suite_options: Mapping[str, Any]
+    adapter: str | None
+    policy: PolicySpec
+    scenario: Scenario
+    seeds: tuple[int, ...]
+    rollouts: tuple[int, ...]
     runtime: Mapping[str, Any] = field(default_factory=dict)
     keep_features: bool = False
     salt: int = 3
@@ -127,6 +144,30 @@ def run_task(task: EpisodeTask) -> EpisodeRecord | tuple[EpisodeRecord, EpisodeA
     for f in ep.frames:  # the arrays hold the features; keep the record light for pickling
         f.tokens = f.mask = f.buffer_latent = f.cues = None
     return ep, arrays
+
+
+def run_group_task(task: GroupTask) -> list:
+    """Run a ``GroupTask``: each rollout gets its own deep copy of the suite's (benchmark, adapter)."""
+    import copy
+
+    suite = make_suite(task.suite, task.suite_options, task.adapter)
+    if task.policy.kind != "learned" or getattr(suite, "kind", "closed_loop") != "closed_loop":
+        raise ValueError("group tasks run a learned gate on a closed-loop suite")
+    policy = build_policy(task.policy, suite, task.salt)
+    runtime = RuntimeConfig(**{**suite.runtime_defaults, **task.runtime})
+    worlds = [copy.deepcopy((suite.benchmark, suite.adapter)) for _ in task.seeds]
+    eps = run_episodes_lockstep(worlds, policy, task.scenario, seeds=task.seeds, rollouts=task.rollouts,
+                                runtime=runtime, keep_features=task.keep_features)
+    out = []
+    for ep, (bench, _) in zip(eps, worlds):
+        if not task.keep_features:
+            out.append(ep)
+            continue
+        arrays = episode_arrays(bench, ep) if not ep.failed else None
+        for f in ep.frames:
+            f.tokens = f.mask = f.buffer_latent = f.cues = None
+        out.append((ep, arrays))
+    return out
 
 
 def task_dict(task: EpisodeTask) -> dict[str, Any]:

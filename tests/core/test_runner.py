@@ -155,3 +155,26 @@ def test_signal_policies_need_their_signal(suite):
         make_policy("every_0")
     with pytest.raises(ValueError, match="ratio"):
         make_policy("random_matched", ratio=[1, 2])
+
+
+def test_lockstep_rollouts_equal_sequential_ones(suite):
+    import copy
+
+    import torch
+
+    from asscg.core.gate import GateConfig, GateNetwork
+    from asscg.core.policies import LearnedGate
+    from asscg.core.runner import run_episodes_lockstep
+
+    torch.manual_seed(0)
+    model = GateNetwork(GateConfig(d_model=16, n_layers=1, pool_hidden=16), 8, 8, 0, 3)
+    scene, seeds, rollouts = _scene(suite), [11, 12, 13], [0, 1, 2]
+    seq = [run_episode(suite.benchmark, suite.adapter, LearnedGate(model, "g", sample=True), scene, seed=s, rollout=r)
+           for s, r in zip(seeds, rollouts)]
+    worlds = [copy.deepcopy((suite.benchmark, suite.adapter)) for _ in seeds]
+    lock = run_episodes_lockstep(worlds, LearnedGate(model, "g", sample=True), scene, seeds=seeds, rollouts=rollouts)
+    for a, b in zip(seq, lock):
+        assert [f.action for f in a.frames] == [f.action for f in b.frames]
+        assert a.score == b.score and a.episode_id == b.episode_id
+        np.testing.assert_allclose([f.log_prob for f in a.frames], [f.log_prob for f in b.frames], atol=1e-5)
+    assert len({tuple(f.action for f in e.frames) for e in lock}) > 1  # different seeds explore differently
