@@ -247,6 +247,28 @@ def compare(results: list[Path] = typer.Argument(..., help="results.json files")
     print_results(merged)
 
 
+@app.command()
+def render(out: Path = typer.Option(..., "--out", "-o", help="output video (.gif, or .mp4 with ffmpeg)"),
+           benchmark: str = typer.Option("nuplan_like", "--benchmark", "-b"),
+           scene: str = typer.Option(..., "--scene", help="scene id TYPE/SEED, e.g. changing_lane/3"),
+           planner: str = typer.Option("idm", "--planner", help="reference planner"),
+           frames: Optional[int] = typer.Option(None, "--frames", help="render only the first N frames")):
+    """Top-down video of one episode of a reference planner."""
+    if benchmark != "nuplan_like":
+        _fail(f"render supports nuplan_like for now, got {benchmark!r}")
+    if "/" not in scene:
+        _fail(f"--scene must be TYPE/SEED, got {scene!r}")
+    stype, seed = scene.rsplit("/", 1)
+    try:
+        seed_i = int(seed)
+    except ValueError:
+        _fail(f"--scene seed must be an integer, got {seed!r}")
+    from .adapters.nuplan_like.render import render_episode
+
+    path = render_episode(stype, seed_i, planner, out, n_frames=frames)
+    typer.echo(f"wrote {path}")
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console entry point. Errors print one clear line (set ASSCG_DEBUG=1 for the traceback)."""
     import os
