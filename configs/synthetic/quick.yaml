@@ -2,14 +2,14 @@
 # The acceptance figures use configs/synthetic/full.yaml (more scenes, rounds and three training seeds).
 benchmark:
   name: synthetic
-  options: {n_train: 32, n_val: 16, n_test: 32}
+  options: {n_train: 24, n_val: 8, n_test: 24}
 gate: {backbone: rwkv7, d_model: 32, n_layers: 2, head_size: 16, pool_hidden: 32, dt_max: 100.0}
 # Few scenes: a higher learning rate than the paper's 3e-4 so that SFT converges in a few hundred steps.
-sft: {lr: 0.001, epochs: 30, batch_size: 8}
+sft: {lr: 0.001, epochs: 25, batch_size: 8}
 # gamma = 1: the cumulative-value potential then telescopes exactly to the score (paper: "with gamma ~ 1").
-rl: {gamma: 1.0, lr: 0.001, epochs: 6, batch_episodes: 32}
+rl: {gamma: 1.0, lr: 0.001, epochs: 5, batch_episodes: 24}
 # More exploration than the paper's eps 0.02-0.12: the SFT gate is confident and the world is small.
 behaviour: {eps_low: 0.05, eps_high: 0.2}
-collect: {rollouts: 6}
+collect: {rollouts: 4}
 train: {seeds: [0], algos: [grpo, ppo], rounds: 2}
-eval: {random_seeds: 2}
+eval: {random_seeds: 1}
