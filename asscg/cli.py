@@ -166,6 +166,7 @@ def eval_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benchmark
              max_per_type: Optional[int] = typer.Option(None, "--max-per-type", help="first N scenes per type"),
              manifest: Optional[Path] = typer.Option(None, "--manifest", help="scene manifest (benchmark format)"),
              models: Optional[Path] = typer.Option(None, "--models", help="run dir whose models/ to evaluate"),
+             save_episodes: bool = typer.Option(False, "--save-episodes", help="write OUT/episodes/<row>/*.parquet"),
              overrides: Optional[list[str]] = OVERRIDES):
     """Evaluate policy rows (and trained gates found in the run dir) into ``OUT/results.json``."""
     from .core.pipeline import evaluate
@@ -174,6 +175,8 @@ def eval_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benchmark
     extra = []
     if max_per_type is not None:
         extra.append(f"eval.max_per_type={max_per_type}")
+    if save_episodes:
+        extra.append("eval.save_episodes=true")
     if manifest is not None:
         if not manifest.is_file():
             _fail(f"manifest {manifest} does not exist")

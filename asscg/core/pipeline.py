@@ -108,6 +108,8 @@ class EvalConfig:
         learned: learned rows to evaluate when their checkpoints exist ("sft", "sft_ppo", "sft_grpo").
         random_seeds: rollout seeds averaged for the random rows.
         max_per_type: use only the first N scenes of each type.
+        save_episodes: also write every evaluated episode's per-frame states to ``OUT/episodes/`` (benchmarks
+            that support it, e.g. nuplan_like).
     """
 
     split: str = "test"
@@ -117,6 +119,7 @@ class EvalConfig:
     learned: tuple[str, ...] = ("sft", "sft_ppo", "sft_grpo")
     random_seeds: int = 3
     max_per_type: int | None = None
+    save_episodes: bool = False
 
 
 @dataclass
@@ -169,9 +172,11 @@ class Run:
         return out
 
     def task(self, policy: PolicySpec, scenario: Scenario, seed: int, rollout: int, *, keep: bool = False,
-             salt: int = 3, adapter: str | None = None) -> EpisodeTask:
+             salt: int = 3, adapter: str | None = None, save: str = "") -> EpisodeTask:
+        """``save``: a row name; with ``eval.save_episodes`` its episodes go to ``OUT/episodes/<row>/``."""
+        episodes = str(self.out / "episodes" / save) if save and self.cfg.eval.save_episodes else ""
         return EpisodeTask(self.cfg.benchmark.name, self.cfg.benchmark.options, adapter or self.cfg.benchmark.adapter,
-                           policy, scenario, seed, rollout, _runtime_dict(self.cfg.runtime), keep, salt)
+                           policy, scenario, seed, rollout, _runtime_dict(self.cfg.runtime), keep, salt, episodes)
 
     def run(self, tasks: Sequence[EpisodeTask], desc: str) -> list[Any]:
         return self.executor.map(run_task, list(tasks), desc=desc)
@@ -334,7 +339,8 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
     for name in planners or []:
         adapter = f"planner:{name}"
         privileged = bool(make_suite(run.cfg.benchmark.name, run.cfg.benchmark.options, adapter).planner_privileged)
-        tasks = [run.task(PolicySpec("fixed", "never"), sc, seed=0, rollout=0, adapter=adapter) for sc in scenes]
+        tasks = [run.task(PolicySpec("fixed", "never"), sc, seed=0, rollout=0, adapter=adapter, save=name)
+                 for sc in scenes]
         eps = run.run(tasks, f"eval {name}")
         rows.append(aggregate(name, eps, run.action_names, privileged=privileged))
     for row in learned:
@@ -344,7 +350,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         for _, stem in stems:  # fail here, with the mismatch named, rather than inside a worker
             check_gate(run, stem)
         tasks = [run.task(PolicySpec("learned", row, checkpoint=str(stem), allowed_actions=run.cfg.train.allowed_actions),
-                          sc, seed=0, rollout=seed) for seed, stem in stems for sc in scenes]
+                          sc, seed=0, rollout=seed, save=row) for seed, stem in stems for sc in scenes]
         eps = run.run(tasks, f"eval {row}")
         for ep, task in zip(eps, tasks):
             ep.meta["train_seed"] = task.rollout
@@ -358,7 +364,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
             continue
         spec = _policy_spec(run, name, matched_ratio)
         n_seeds = e.random_seeds if name.startswith("random") else 1
-        tasks = [run.task(spec, sc, seed=k, rollout=k) for k in range(n_seeds) for sc in scenes]
+        tasks = [run.task(spec, sc, seed=k, rollout=k, save=name) for k in range(n_seeds) for sc in scenes]
         eps = run.run(tasks, f"eval {name}")
         for ep in eps:
             ep.meta["train_seed"] = ep.seed

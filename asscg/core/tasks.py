@@ -59,6 +59,7 @@ class EpisodeTask:
     runtime: Mapping[str, Any] = field(default_factory=dict)
     keep_features: bool = False
     salt: int = 3
+    save_episodes: str = ""  # directory for the benchmark's per-frame episode files ("" = off)
 
 
 @dataclass(frozen=True)
@@ -138,6 +139,10 @@ def run_task(task: EpisodeTask) -> EpisodeRecord | tuple[EpisodeRecord, EpisodeA
         runtime = RuntimeConfig(**{**suite.runtime_defaults, **task.runtime})
         ep = run_episode(suite.benchmark, suite.adapter, policy, task.scenario, seed=task.seed,
                          rollout=task.rollout, runtime=runtime, keep_features=task.keep_features)
+        if task.save_episodes:
+            if not hasattr(suite.benchmark, "save_episode"):
+                raise ValueError(f"benchmark {task.suite!r} cannot save episodes (no save_episode method)")
+            suite.benchmark.save_episode(ep, task.save_episodes)  # the world of this process holds the states
         arrays = episode_arrays(suite.benchmark, ep) if task.keep_features and not ep.failed else None
     if not task.keep_features:
         return ep

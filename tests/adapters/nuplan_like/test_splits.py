@@ -1,6 +1,7 @@
 """Manifests: loading, max_per_type, and clear errors for malformed / mismatched / unknown content."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -65,3 +66,30 @@ def test_unknown_type_lists_valid(tmp_path):
     with pytest.raises(ManifestError) as exc:
         load_manifest(str(_write(tmp_path, d)))
     assert "scenes[0].scenario_type" in str(exc.value) and "stopping_with_lead" in str(exc.value)
+
+
+def test_hard20_manifest_loads():
+    data = json.loads((Path(__file__).resolve().parents[3] / "configs/nuplan_like/manifests/hard20.json").read_text())
+    assert data["generator_version"] == GENERATOR_VERSION and data["pool_per_type"] >= 30
+    scenes = load_manifest("hard20")
+    assert len(scenes) == 14 * 20 and all(20000 <= s.seed < 20000 + data["pool_per_type"] for s in scenes)
+    # per type: the selected scenes are the lowest idm scores of the pool
+    for t in {s.scenario_type for s in scenes}:
+        pool = sorted(v for k, v in data["pool_scores"].items() if k.split("/")[0] == t)
+        chosen = sorted(data["pool_scores"][s.scene_id] for s in scenes if s.scenario_type == t)
+        assert chosen == pool[:20]
+
+
+def test_hard20_builder_is_incremental(tmp_path):
+    from asscg.adapters.nuplan_like.splits import build_hard20, pool_scores_path
+
+    kw = dict(pool_per_type=2, keep=1, types=("stopping_with_lead",), out_dir=tmp_path, progress=False,
+              cache_dir=str(tmp_path / "expert"))
+    assert build_hard20(time_budget_s=-1.0, **kw) is None  # stopped before any scene
+    path = build_hard20(**kw)
+    data = json.loads(path.read_text())
+    assert data["pool_per_type"] == 2 and len(data["scenes"]) == 1 and len(data["pool_scores"]) == 2
+    lines = pool_scores_path("idm", str(tmp_path / "expert")).read_text().splitlines()
+    assert len(lines) == 2
+    build_hard20(**kw)  # everything cached: no new line
+    assert len(pool_scores_path("idm", str(tmp_path / "expert")).read_text().splitlines()) == 2
