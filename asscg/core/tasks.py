@@ -6,12 +6,12 @@ seed), so the same task gives the same episode in the calling process, a local w
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 from typing import Any, Mapping
 
-from .actions import ACTION_SPACES, action_space, action_space_name
+from .actions import ACTION_SPACES, action_space
 from .checkpoint import load_checkpoint, read_checkpoint_meta, save_checkpoint
 from .gate import GateConfig, GateNetwork
 from .policies import LearnedGate, make_policy
@@ -175,8 +175,5 @@ def run_group_task(task: GroupTask) -> list:
     return out
 
 
-def task_dict(task: EpisodeTask) -> dict[str, Any]:
-    return asdict(task)
-
-
-__all__ = ["PolicySpec", "EpisodeTask", "run_task", "save_gate", "load_gate", "build_policy", "action_space_name"]
+__all__ = ["PolicySpec", "EpisodeTask", "GroupTask", "run_task", "run_group_task", "save_gate", "load_gate",
+           "build_policy"]
