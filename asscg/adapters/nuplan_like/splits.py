@@ -132,20 +132,19 @@ def build_split(split: str, per_type: int, out_dir: str | os.PathLike | None = N
 
 def evaluate_scene(scenario_type: str, seed: int, planner: str = "idm", cache_dir: str | None = None) -> dict:
     """Run one planner on one scene (computing/caching the expert rollout) and return its score row."""
+    from asscg.core.policies import NeverQuery
+    from asscg.core.runner import run_episode
+
     from .benchmark import NuplanLikeBenchmark
     from .planners import PlannerAdapter, make_planner
 
     bench = NuplanLikeBenchmark(cache_dir=cache_dir)
     sc = Scenario(f"{scenario_type}/{seed}", scenario_type, int(seed), "pool")
-    p = make_planner(planner)
-    adapter = PlannerAdapter(p, bench.privileged_state)
-    obs = bench.reset(sc, 0)
-    adapter.reset(sc)
-    done = False
-    while not done:
-        out = bench.step(adapter.plan_fast(obs, adapter.encode(obs), None))
-        obs, done = out.observation, out.done
-    result = bench.score()
+    adapter = PlannerAdapter(make_planner(planner), bench.privileged_state)
+    ep = run_episode(bench, adapter, NeverQuery(), sc)  # the core loop, as `asscg eval --planner` runs it
+    if ep.failed:
+        raise RuntimeError(f"scene {sc.scene_id}: {ep.result.reason}")
+    result = ep.result
     rec = bench.expert_record(sc)
     return {"scenario_type": scenario_type, "seed": int(seed), "score": float(result.score),
             "components": dict(result.components), "rejected": rec.rejected}
