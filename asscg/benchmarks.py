@@ -11,11 +11,3 @@ def nuplan_like(**options):
     from .adapters.nuplan_like.suite import make_suite
 
     return make_suite(**options)
-
-
-@BENCHMARKS.register("navsim_like")
-def navsim_like(**options):
-    """One shot, rendered camera scenes scored by PDMS (``asscg.adapters.navsim_like``)."""
-    from .adapters.navsim_like.suite import make_suite
-
-    return make_suite(**options)

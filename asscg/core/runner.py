@@ -39,14 +39,15 @@ def episode_id(scenario: Scenario, policy_name: str, rollout: int) -> str:
     return f"{scenario.scene_id}/{policy_name}/{rollout}"
 
 
-def _privileged(benchmark: Any, policy: Any) -> Any:
-    if getattr(policy, "privileged", False):
-        getter = getattr(benchmark, "privileged_state", None)
-        if getter is None:
-            raise ContractError(f"policy {policy.name!r} is privileged but benchmark "
-                                f"{getattr(benchmark, 'name', '?')!r} has no privileged_state()")
-        return getter()
-    return None
+def _privileged_state(benchmark: Any, privileged: bool) -> Any:
+    """The benchmark's internal state for privileged (oracle) policies; None for everyone else."""
+    if not privileged:
+        return None
+    getter = getattr(benchmark, "privileged_state", None)
+    if getter is None:
+        raise ContractError(f"a privileged policy needs benchmark {getattr(benchmark, 'name', '?')!r} "
+                            "to provide privileged_state()")
+    return getter()
 
 
 def run_episode(
@@ -223,14 +224,7 @@ def _frame_begin(benchmark, adapter, buffer, slow, obs, t, keep_features, privil
     except Exception as exc:
         return f"frame {t}: encoder failed: {type(exc).__name__}: {exc}"
     dt = buffer.age(t) or 0
-    priv = None
-    if privileged:
-        getter = getattr(benchmark, "privileged_state", None)
-        if getter is None:
-            raise ContractError(f"a privileged policy needs benchmark {getattr(benchmark, 'name', '?')!r} "
-                                "to provide privileged_state()")
-        priv = getter()
-    inp = GateInput(t, tokens, buffer.reference(), buffer.empty, dt, cues, priv)
+    inp = GateInput(t, tokens, buffer.reference(), buffer.empty, dt, cues, _privileged_state(benchmark, privileged))
     rec.signals = dict(cues.signals)
     if keep_features:
         rec.tokens, rec.mask = tokens.tokens, tokens.mask
@@ -320,7 +314,7 @@ def run_scene(
         trajectory, tokens, cues = adapter.run_fast(scene)
         rec.fast_s = time.perf_counter() - t0
         null = np.zeros(1, np.float32)
-        inp = GateInput(0, tokens, null, True, 0, cues, _privileged(benchmark, policy))
+        inp = GateInput(0, tokens, null, True, 0, cues, _privileged_state(benchmark, bool(getattr(policy, 'privileged', False))))
         t0 = time.perf_counter()
         decision = policy.act(inp)
         rec.gate_s = time.perf_counter() - t0

@@ -142,14 +142,21 @@ def idm_rollout(v0_speed: float, path: Path, leaders: list, cfg: IDMConfig, spee
                 continue
             if best is None or gap < best[0]:
                 best = (gap, v_l[k])
-        if best is not None:
-            gap, vl = best
-            s_star = cfg.jam_gap + vk * cfg.time_gap + vk * (vk - vl) / ab2
-            a -= cfg.accel * (max(s_star, 0.0) / max(gap, 0.1)) ** 2
-        a = float(np.clip(a, -cfg.hard_decel, cfg.accel * 1.5))
-        v[k + 1] = max(0.0, vk + a * dt)
-        s[k + 1] = s[k] + 0.5 * (vk + v[k + 1]) * dt
+        _idm_advance(cfg, s, v, k, a, best, ab2, dt)
     return s, v
+
+
+def _idm_advance(cfg: IDMConfig, s: np.ndarray, v: np.ndarray, k: int, a_free: float, leader, ab2: float,
+                 dt: float) -> None:
+    """IDM interaction term for ``leader`` = (gap [m], leader speed [m/s]) or None, then one integration step."""
+    vk, a = v[k], a_free
+    if leader is not None:
+        gap, vl = leader
+        s_star = cfg.jam_gap + vk * cfg.time_gap + vk * (vk - vl) / ab2
+        a -= cfg.accel * (max(s_star, 0.0) / max(gap, 0.1)) ** 2
+    a = float(np.clip(a, -cfg.hard_decel, cfg.accel * 1.5))
+    v[k + 1] = max(0.0, vk + a * dt)
+    s[k + 1] = s[k] + 0.5 * (vk + v[k + 1]) * dt
 
 
 def to_trajectory(path: Path, s: np.ndarray, scene: str, times: np.ndarray = TIMES) -> Trajectory:
@@ -209,12 +216,7 @@ def idm_rollout_arrays(v0_speed: float, path: Path, lead_s: np.ndarray, lead_v: 
             gs = stop_s - (s[k] + front_offset)
             if gs > -3.0 and (gap is None or gs < gap):
                 gap, vl = gs, 0.0
-        if gap is not None:
-            s_star = cfg.jam_gap + vk * cfg.time_gap + vk * (vk - vl) / ab2
-            a -= cfg.accel * (max(s_star, 0.0) / max(gap, 0.1)) ** 2
-        a = float(np.clip(a, -cfg.hard_decel, cfg.accel * 1.5))
-        v[k + 1] = max(0.0, vk + a * dt)
-        s[k + 1] = s[k] + 0.5 * (vk + v[k + 1]) * dt
+        _idm_advance(cfg, s, v, k, a, None if gap is None else (gap, vl), ab2, dt)
     return s, v
 
 
