@@ -315,9 +315,14 @@ def intervals(scene: Optional[list[str]] = typer.Option(None, "--scene", help="T
               tau_sim: float = typer.Option(0.95, "--tau-sim", help="equivalence threshold (cosine)"),
               tau_perf: float = typer.Option(1.0, "--tau-perf", help="failure threshold [score points]"),
               every: int = typer.Option(5, "--every", help="candidate frame spacing [frames]"),
+              executor: str = typer.Option("local", "--executor", help="serial | local | ray"),
+              workers: int = typer.Option(1, "--workers", help="parallel scenes"),
+              timelines: bool = typer.Option(True, "--timelines/--no-timelines", help="draw one PNG per scene"),
               threads: int = THREADS_OPT):
-    """Equivalent / effective / failure intervals of episodes (paper 3.2); prints them and draws timelines."""
-    from .adapters.nuplan_like.intervals import IntervalConfig, analyse_scene, draw_timeline, format_intervals, save
+    """Equivalent / effective / failure intervals of episodes (paper 3.2); prints them and draws timelines.
+
+    Scenes are analysed through the executor and each is saved to OUT/scenes/ when done, so a rerun resumes."""
+    from .adapters.nuplan_like.intervals import IntervalConfig, analyse_scenes, draw_timeline, format_intervals, save
     from .core.protocols import Scenario
 
     _setup(threads)
@@ -338,15 +343,14 @@ def intervals(scene: Optional[list[str]] = typer.Option(None, "--scene", help="T
         _fail("give --scene TYPE/SEED or --split NAME")
     try:
         cfg = IntervalConfig(base=base, tau_sim=tau_sim, tau_perf=tau_perf, every=every)
+        results = analyse_scenes(scenes, out, cfg, executor=executor, workers=workers)
     except ValueError as exc:
         _fail(str(exc))
-    results = []
-    for sc in scenes:
-        res = analyse_scene(sc, cfg)
-        results.append(res)
+    for res in results:
         typer.echo(format_intervals(res))
-        png = draw_timeline(res, out / f"{sc.scene_id.replace('/', '_')}_timeline.png")
-        typer.echo(f"  timeline: {png}")
+        if timelines:
+            png = draw_timeline(res, out / f"{res.scene_id.replace('/', '_')}_timeline.png")
+            typer.echo(f"  timeline: {png}")
     stats = save(results, out, tau_perf)
     typer.echo(f"{stats['scenes_with_failure']}/{stats['n_scenes']} scenes with a failure interval "
                f"({100 * stats['fraction_with_failure']:.0f} %); wrote {out / 'intervals.json'}")

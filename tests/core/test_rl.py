@@ -15,6 +15,7 @@ from asscg.core.train.rl import (
     clipped_policy_objective,
     compute_gae,
     entropy,
+    global_scale,
     group_advantages,
     kl_k3,
     train_rl,
@@ -45,6 +46,25 @@ def test_group_advantages_2x3():
     valid = np.array([[True, True, True], [True, True, False]])
     np.testing.assert_allclose(group_advantages(r, valid), [[-1, 0, 0], [1, 0, 0]], atol=1e-6)
     np.testing.assert_array_equal(group_advantages(np.array([[3.0, 1.0]])), [[0.0, 0.0]])  # group of one
+
+
+def test_global_scale_keeps_how_much_groups_differ():
+    # Two scenes: rollouts differ by 0.2 in one, by 2.0 in the other. Per-group std gives both +-1;
+    # centring + one pooled RMS keeps the 1 : 10 ratio.
+    small = np.array([[0.4], [0.6]])
+    big = np.array([[0.0], [2.0]])
+    np.testing.assert_allclose(group_advantages(small), [[-1], [1]], atol=1e-6)
+    np.testing.assert_allclose(group_advantages(big), [[-1], [1]], atol=1e-6)
+    centred = [group_advantages(small, scale=False), group_advantages(big, scale=False)]
+    np.testing.assert_allclose(centred[0], [[-0.1], [0.1]])
+    # pooled RMS of the non-zero entries sqrt((4 * 0.01 ... ) -> sqrt((2 * 0.01 + 2 * 1) / 4) = sqrt(0.505)
+    rms = math.sqrt(0.505)
+    a, b = global_scale(centred)
+    np.testing.assert_allclose(a, [[-0.1 / rms], [0.1 / rms]], rtol=1e-6)
+    np.testing.assert_allclose(b, [[-1 / rms], [1 / rms]], rtol=1e-6)
+    assert [x.tolist() for x in global_scale([np.zeros((2, 1))])] == [[[0.0], [0.0]]]
+    with pytest.raises(ValueError, match="group_scale"):
+        RLConfig(group_scale="batch")
 
 
 def _obj(rho, adv, clip=0.2, rho_max=10.0):

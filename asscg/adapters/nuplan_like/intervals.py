@@ -257,6 +257,57 @@ def statistics(results: Sequence[SceneIntervals], tau_perf: float) -> dict[str, 
                                  for t in sorted({r.scenario_type for r in results})}}
 
 
+def _scene_path(out: Path, scene_id: str) -> Path:
+    return out / "scenes" / f"{scene_id.replace('/', '_')}.json"
+
+
+def _analyse_one(job: tuple[Scenario, dict]) -> dict:
+    """Worker entry point (picklable): one scene's intervals as a dict."""
+    scenario, cfg = job
+    return asdict(analyse_scene(scenario, IntervalConfig(**cfg)))
+
+
+def _from_dict(d: dict) -> SceneIntervals:
+    d = dict(d)
+    for k in ("effective", "equivalent", "failure"):
+        d[k] = [tuple(x) for x in d[k]]
+    return SceneIntervals(**d)
+
+
+def analyse_scenes(scenes: Sequence[Scenario], out: str | Path, cfg: IntervalConfig = IntervalConfig(), *,
+                   executor: str = "local", workers: int | None = 1, chunk: int = 4) -> list[SceneIntervals]:
+    """Analyse (or resume) many scenes through the core executor, one result file per scene.
+
+    Every finished scene is written atomically to ``out/scenes/<scene>.json`` as soon as its chunk completes; a
+    rerun with the same config skips those scenes, one with a different config refuses to mix them (ValueError).
+    """
+    from asscg.core.executor import make_executor
+
+    out = Path(out)
+    (out / "scenes").mkdir(parents=True, exist_ok=True)
+    want = asdict(cfg)
+    done: dict[str, SceneIntervals] = {}
+    for sc in scenes:
+        path = _scene_path(out, sc.scene_id)
+        if path.is_file():
+            d = json.loads(path.read_text())
+            if d.get("config") != want:
+                raise ValueError(f"{path} was measured with {d.get('config')}, not {want}; use another --out")
+            done[sc.scene_id] = _from_dict(d)
+    todo = [sc for sc in scenes if sc.scene_id not in done]
+    ex = make_executor(executor, workers)
+    try:
+        for i in range(0, len(todo), chunk):
+            batch = todo[i:i + chunk]
+            for sc, d in zip(batch, ex.map(_analyse_one, [(sc, want) for sc in batch],
+                                           desc=f"intervals {len(done)}/{len(scenes)}")):
+                atomic_write_json(_scene_path(out, sc.scene_id), d)
+                done[sc.scene_id] = _from_dict(d)
+    finally:
+        ex.close()
+    return [done[sc.scene_id] for sc in scenes]
+
+
 def save(results: Sequence[SceneIntervals], out: str | Path, tau_perf: float) -> dict[str, Any]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

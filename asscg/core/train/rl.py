@@ -71,7 +71,7 @@ def compute_gae(rewards, values, *, gamma: float, lam: float, last_value: float 
     return adv, adv + v
 
 
-def group_advantages(returns, valid=None, eps: float = 1e-8) -> np.ndarray:
+def group_advantages(returns, valid=None, eps: float = 1e-8, *, scale: bool = True) -> np.ndarray:
     """Per-step group normalisation across the G rollouts of one scene.
 
     ``A[g, t] = (R[g, t] - mean_g R[:, t]) / (std_g R[:, t] + eps)`` over the rollouts valid at step t, with the
@@ -82,6 +82,8 @@ def group_advantages(returns, valid=None, eps: float = 1e-8) -> np.ndarray:
         returns: [G, T] returns (e.g. return-to-go per step, or [G, 1] episode returns).
         valid: [G, T] bool, default all valid.
         eps: added to the std (a group with identical returns gets advantage 0).
+        scale: divide by the group std (GRPO); False only centres (``R - mean``), for a caller that scales
+            all groups by one pooled constant instead (``RLConfig.group_scale = "global"``).
 
     Returns:
         [G, T] float64 advantages.
@@ -96,8 +98,21 @@ def group_advantages(returns, valid=None, eps: float = 1e-8) -> np.ndarray:
     safe_n = np.maximum(n, 1)
     mean = np.where(m, r, 0.0).sum(0) / safe_n
     var = np.where(m, (r - mean) ** 2, 0.0).sum(0) / safe_n
-    adv = (r - mean) / (np.sqrt(var) + eps)
+    adv = (r - mean) / (np.sqrt(var) + eps) if scale else r - mean
     return np.where(m & (n >= 2), adv, 0.0)
+
+
+def global_scale(centred: Sequence[np.ndarray], eps: float = 1e-8) -> list[np.ndarray]:
+    """Divide group-centred advantages by their pooled RMS over all groups and steps (one constant).
+
+    Unlike the per-group std, this keeps how much a scene's rollouts differ: a group whose returns differ by
+    0.1 points no longer gets the same weight as one whose returns differ by 50 (REINFORCE++'s global
+    normalisation; Dr. GRPO drops the per-group std for the same reason). All-zero input stays zero.
+    """
+    pool = np.concatenate([np.ravel(a) for a in centred]) if centred else np.zeros(0)
+    nz = pool[pool != 0.0]
+    rms = float(np.sqrt(np.mean(nz ** 2))) if nz.size else 0.0
+    return [np.asarray(a, np.float64) / (rms + eps) if rms > 0 else np.asarray(a, np.float64) for a in centred]
 
 
 def clipped_policy_objective(logp_new: torch.Tensor, logp_behaviour: torch.Tensor, advantages: torch.Tensor, *,
@@ -158,6 +173,8 @@ class RLConfig:
         epochs: passes over the logged episodes per ``train_rl`` call.
         batch_episodes: whole episodes per mini-batch.
         advantage: GRPO advantage, "return_to_go" (per step) or "outcome" (episode return on every step).
+        group_scale: GRPO advantage scale: "group" (divide by each group's std, the paper's GRPO) or "global"
+            (centre per group, divide by one pooled RMS: a scene's weight follows how much its rollouts differ).
         norm_adv: PPO only: normalise the GAE advantages over all training steps of the call (cleanrl's
             ``norm_adv``; GRPO advantages are group-normalised already).
         recompute_advantages: PPO only: recompute GAE and the lambda-return targets from the current value head
@@ -181,6 +198,7 @@ class RLConfig:
     epochs: int = 4
     batch_episodes: int = 16
     advantage: str = "return_to_go"
+    group_scale: str = "group"
     norm_adv: bool = True
     recompute_advantages: bool = True
     seed: int = 0
@@ -190,6 +208,8 @@ class RLConfig:
             raise ValueError(f"RLConfig.algo must be 'grpo' or 'ppo', got {self.algo!r}")
         if self.advantage not in ("return_to_go", "outcome"):
             raise ValueError(f"RLConfig.advantage must be 'return_to_go' or 'outcome', got {self.advantage!r}")
+        if self.group_scale not in ("group", "global"):
+            raise ValueError(f"RLConfig.group_scale must be 'group' or 'global', got {self.group_scale!r}")
         checks = {
             "gamma": 0 <= self.gamma <= 1,
             "gae_lambda": 0 <= self.gae_lambda <= 1,
@@ -272,14 +292,16 @@ def _policy_pass(model: nn.Module, episodes: Sequence[EpisodeArrays], actions: S
     return logps, values
 
 
-def _grpo_advantages(returns: list[np.ndarray], episodes: Sequence[EpisodeArrays], outcome: bool) -> list[np.ndarray]:
+def _grpo_advantages(returns: list[np.ndarray], episodes: Sequence[EpisodeArrays], outcome: bool,
+                     group_scale: str = "group") -> list[np.ndarray]:
     groups: dict[str, list[int]] = {}
     for i, e in enumerate(episodes):
         groups.setdefault(e.scene_id, []).append(i)
+    per_group = group_scale == "group"
     adv: list[np.ndarray] = [np.zeros(0)] * len(episodes)
     for members in groups.values():
         if outcome:
-            a = group_advantages(np.array([[returns[i][0]] for i in members]))[:, 0]
+            a = group_advantages(np.array([[returns[i][0]] for i in members]), scale=per_group)[:, 0]
             for i, ai in zip(members, a):
                 adv[i] = np.full(episodes[i].n_frames, ai)
             continue
@@ -289,10 +311,10 @@ def _grpo_advantages(returns: list[np.ndarray], episodes: Sequence[EpisodeArrays
         for j, i in enumerate(members):
             r[j, : returns[i].shape[0]] = returns[i]
             valid[j, : returns[i].shape[0]] = True
-        a = group_advantages(r, valid)
+        a = group_advantages(r, valid, scale=per_group)
         for j, i in enumerate(members):
             adv[i] = a[j, : episodes[i].n_frames]
-    return adv
+    return adv if per_group else global_scale(adv)
 
 
 def _ppo_advantages(rewards, values, train_mask, cfg: "RLConfig") -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -356,7 +378,9 @@ def train_rl(model: nn.Module, reference_model: nn.Module, episodes: Sequence[Ep
         logp_ref, _ = _policy_pass(reference_model, episodes, actions, cfg.batch_episodes, device)
         logp_old, values_old = _policy_pass(model, episodes, actions, cfg.batch_episodes, device)
         if cfg.algo == "grpo":
-            advantages, targets = _grpo_advantages(returns, episodes, outcome=cfg.advantage == "outcome"), None
+            advantages = _grpo_advantages(returns, episodes, outcome=cfg.advantage == "outcome",
+                                          group_scale=cfg.group_scale)
+            targets = None
         else:
             advantages, targets = _ppo_advantages(rewards, values_old, train_mask, cfg)
 

@@ -98,3 +98,26 @@ def test_first_then_cache_base_and_threshold():
     assert statistics([res], 1.0)["fraction_with_failure"] == 1.0
     with pytest.raises(ValueError, match="every"):
         IntervalConfig(every=0)
+
+
+def test_analyse_scenes_resumes_and_refuses_a_mixed_config(tmp_path, monkeypatch):
+    import asscg.adapters.nuplan_like.intervals as iv
+
+    calls = []
+
+    def toy_one(job):  # the serial executor runs it in-process, so the toy world can stand in
+        scenario, cfg = job
+        calls.append(scenario.scene_id)
+        from dataclasses import asdict
+        return asdict(analyse_scene(scenario, IntervalConfig(**cfg), bench=_Bench(), adapter=_Adapter()))
+
+    monkeypatch.setattr(iv, "_analyse_one", toy_one)
+    cfg = IntervalConfig(base="every_10", every=5)
+    scenes = [Scenario("toy/0", "toy", 0), Scenario("toy/1", "toy", 1)]
+    first = iv.analyse_scenes(scenes[:1], tmp_path, cfg, executor="serial")
+    assert calls == ["toy/0"] and (tmp_path / "scenes" / "toy_0.json").is_file()
+    both = iv.analyse_scenes(scenes, tmp_path, cfg, executor="serial")
+    assert calls == ["toy/0", "toy/1"]  # toy/0 came from its file
+    assert both[0].failure == first[0].failure == [(20, 25)] and both[0].effective == first[0].effective
+    with pytest.raises(ValueError, match="measured with"):
+        iv.analyse_scenes(scenes, tmp_path, IntervalConfig(base="every_10", every=10), executor="serial")
