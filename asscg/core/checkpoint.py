@@ -158,3 +158,73 @@ def load_checkpoint(
     except RuntimeError as exc:  # e.g. a dtype the parameter cannot take
         raise CheckpointMismatch(f"{weights_path} does not fit the model: {exc}") from None
     return meta
+
+
+def save_optimizer(path_stem: str | os.PathLike, optimizer: torch.optim.Optimizer,
+                   meta: Mapping[str, Any] | None = None) -> Path:
+    """Save an optimiser's state (e.g. AdamW's step counts and moments) next to a model checkpoint.
+
+    Same two-file layout as ``save_checkpoint``: the per-parameter tensors go to ``<stem>.safetensors`` (keys
+    ``<param index>/<name>``), the parameter groups (hyper-parameters), non-tensor state and ``meta`` to
+    ``<stem>.json``, with the weights' sha256. Resuming with it continues the optimisation exactly instead of
+    restarting the moments from zero.
+    """
+    weights_path, meta_path = _paths(path_stem)
+    sd = optimizer.state_dict()
+    tensors: dict[str, torch.Tensor] = {}
+    scalars: dict[str, Any] = {}
+    for i, st in sd["state"].items():
+        for k, v in st.items():
+            if torch.is_tensor(v):
+                tensors[f"{i}/{k}"] = v.detach().to("cpu").contiguous().clone()
+            else:
+                scalars[f"{i}/{k}"] = v
+    atomic_write(weights_path, lambda tmp: save_file(tensors, tmp, metadata={"format": "pt"}))
+    info = _jsonable({**dict(meta or {}), "optimizer": type(optimizer).__name__, "param_groups": sd["param_groups"],
+                      "scalar_state": scalars})
+    info.update(format_version=FORMAT_VERSION, package_version=__version__,
+                tensors={k: {"shape": list(v.shape), "dtype": str(v.dtype).removeprefix("torch.")}
+                         for k, v in tensors.items()},
+                safetensors_sha256=sha256_file(weights_path))
+    return atomic_write_json(meta_path, info)
+
+
+def load_optimizer(path_stem: str | os.PathLike, optimizer: torch.optim.Optimizer) -> dict[str, Any]:
+    """Load ``save_optimizer``'s files into ``optimizer`` (built over the same parameters); returns the meta.
+
+    Raises:
+        FileNotFoundError / CheckpointError: as ``load_checkpoint``.
+        CheckpointMismatch: another optimiser class, other parameter groups, or a state tensor whose shape is not
+            its parameter's (names the file and the parameter index).
+    """
+    weights_path, meta_path = _paths(path_stem)
+    meta = read_checkpoint_meta(path_stem)
+    if meta.get("optimizer") != type(optimizer).__name__:
+        raise CheckpointMismatch(f"{meta_path}: optimizer={meta.get('optimizer')!r}, "
+                                 f"this one is {type(optimizer).__name__}")
+    if not weights_path.exists():
+        raise FileNotFoundError(f"{weights_path}: no optimizer state file")
+    if sha256_file(weights_path) != meta.get("safetensors_sha256"):
+        raise CheckpointError(f"{weights_path}: sha256 differs from {meta_path.name} (written by another save, "
+                              "or corrupted)")
+    groups = meta["param_groups"]
+    own = optimizer.state_dict()["param_groups"]
+    if [len(g["params"]) for g in groups] != [len(g["params"]) for g in own]:
+        raise CheckpointMismatch(f"{meta_path}: parameter groups of sizes {[len(g['params']) for g in groups]}, "
+                                 f"this optimizer has {[len(g['params']) for g in own]}")
+    params = [p for g in optimizer.param_groups for p in g["params"]]
+    state: dict[int, dict[str, Any]] = {}
+    for key, v in load_file(weights_path, device="cpu").items():
+        i, name = key.split("/", 1)
+        if name.startswith("exp_avg") and v.shape != params[int(i)].shape:
+            raise CheckpointMismatch(f"{weights_path}: state {key} has shape {list(v.shape)}, parameter {i} has "
+                                     f"{list(params[int(i)].shape)}")
+        state.setdefault(int(i), {})[name] = v
+    for key, v in meta.get("scalar_state", {}).items():
+        i, name = key.split("/", 1)
+        state.setdefault(int(i), {})[name] = v
+    for g in groups:
+        if "betas" in g:
+            g["betas"] = tuple(g["betas"])
+    optimizer.load_state_dict({"state": state, "param_groups": groups})
+    return meta

@@ -1,6 +1,7 @@
 """Imitation training of a branch on navtrain: the head's loss against the expert's 8 poses (L1, or the diffusion
 head's L1 + focal), AdamW + cosine schedule, one checkpoint per epoch (safetensors + JSON via
-``asscg.core.checkpoint``), resumable from the last finished epoch, tqdm progress. Camera images are rendered once
+``asscg.core.checkpoint``) with the optimiser's state beside it, so a resumed run continues exactly where it
+stopped (weights, AdamW moments, learning-rate schedule, shuffling); tqdm progress. Camera images are rendered once
 and kept as uint8."""
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from asscg.core.checkpoint import load_checkpoint, read_checkpoint_meta, save_checkpoint
+from asscg.core.checkpoint import load_checkpoint, load_optimizer, read_checkpoint_meta, save_checkpoint, save_optimizer
 
 from .camera import CameraConfig, Renderer
 from .models import FAST, POSE_SCALE, SLOW, Branch, BranchConfig, to_tensor
@@ -70,6 +71,8 @@ def train_branch(name: str, scenes: Sequence[Scene], out_dir: str | Path, *, epo
         model.head.set_anchors((target / POSE_SCALE).numpy())
     start = 0
     last = out / f"{stem_name}_last"
+    optim_stem = out / f"{stem_name}_last_optim"
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     if last.with_suffix(".json").exists():  # resume: weights (and anchors) of the last finished epoch
         meta = load_checkpoint(last, model, expected=_expected(model))
         start = int(meta["epochs_done"])
@@ -77,11 +80,24 @@ def train_branch(name: str, scenes: Sequence[Scene], out_dir: str | Path, *, epo
     data = [branch_inputs(s, cfg, renderer) for s in scenes]
     images = torch.from_numpy(np.stack([d[0] for d in data]))  # uint8 [N, F, H, W, 3]
     status = torch.from_numpy(np.stack([d[1] for d in data]))
-    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(epochs, 1))
     for _ in range(start):
         sched.step()
+    if start:
+        # The optimiser file is written before the weights, so it is of the same epoch unless a run was killed
+        # in between; then the moments restart (said, not hidden). Loaded after the schedule has been advanced,
+        # so the restored learning rate is the one the schedule would have set.
+        if optim_stem.with_suffix(".json").exists() and \
+                read_checkpoint_meta(optim_stem).get("epochs_done") == start:
+            state = load_optimizer(optim_stem, opt)
+            torch.set_rng_state(torch.tensor(state["torch_rng"], dtype=torch.uint8))  # the diffusion head's noise
+        else:
+            import warnings
+
+            warnings.warn(f"{optim_stem}: no optimizer state of epoch {start}; AdamW moments restart", stacklevel=2)
     rng = np.random.default_rng(seed)
+    for _ in range(start):  # the shuffles of the finished epochs
+        rng.permutation(len(scenes))
     bar = range(start, epochs)
     if progress:
         from tqdm.auto import tqdm
@@ -104,6 +120,7 @@ def train_branch(name: str, scenes: Sequence[Scene], out_dir: str | Path, *, epo
         history.append(tot / len(scenes))
         if progress:
             bar.set_postfix(l1=f"{history[-1]:.4f}")
+        save_optimizer(optim_stem, opt, {"epochs_done": epoch + 1, "torch_rng": torch.get_rng_state().tolist()})
         save_checkpoint(last, model, {**model.describe(), "epochs_done": epoch + 1, "loss": history[-1]})
     meta = read_checkpoint_meta(last)
     model.eval()

@@ -93,3 +93,52 @@ def test_branch_checkpoint_keeps_head_and_anchors(tmp_path):
         load_branch(tmp_path / "fast", "slow")
     with pytest.raises(ValueError, match="branch must be one of"):
         build_branch("medium")
+
+
+@pytest.mark.parametrize("head", ["mlp", "diffusion"])
+def test_branch_training_resumes_exactly(tmp_path, monkeypatch, head):
+    """2 epochs in one go == killed after epoch 1 and resumed: weights, AdamW moments, schedule, shuffles, noise."""
+    import dataclasses
+
+    from asscg.adapters.navsim_like import train_branch as tb
+
+    from .conftest import make_scene
+
+    scenes = [dataclasses.replace(make_scene([{"xy0": (20.0 + 5 * i, 0.0), "v": (3.0, 0.0)}]), scene_id=f"t/{i}/0",
+                                  seed=i) for i in range(4)]
+    kw = dict(epochs=2, batch_size=2, progress=False, head=head)
+    straight = load_branch(tb.train_branch("fast", scenes, tmp_path / "a", **kw), "fast")
+
+    real_save, calls = tb.save_optimizer, []
+
+    def killed_in_epoch_2(stem, opt, meta):  # the first write of epoch 2's checkpoint: nothing of it lands
+        calls.append(meta["epochs_done"])
+        if meta["epochs_done"] == 2:
+            raise KeyboardInterrupt
+        return real_save(stem, opt, meta)
+
+    monkeypatch.setattr(tb, "save_optimizer", killed_in_epoch_2)
+    with pytest.raises(KeyboardInterrupt):
+        tb.train_branch("fast", scenes, tmp_path / "b", **kw)
+    monkeypatch.setattr(tb, "save_optimizer", real_save)
+    assert calls == [1, 2] and not (tmp_path / "b" / "fast.json").exists()
+    resumed = load_branch(tb.train_branch("fast", scenes, tmp_path / "b", **kw), "fast")
+    for (k, a), b in zip(straight.state_dict().items(), resumed.state_dict().values()):
+        assert torch.allclose(a, b, atol=1e-6), k
+
+
+def test_optimizer_state_refuses_another_model(tmp_path):
+    from asscg.core.checkpoint import load_optimizer, save_optimizer
+
+    a, b = torch.nn.Linear(3, 2), torch.nn.Linear(4, 2)
+    opt = torch.optim.AdamW(a.parameters())
+    a(torch.ones(1, 3)).sum().backward()
+    opt.step()
+    save_optimizer(tmp_path / "o", opt, {"epochs_done": 1})
+    fresh = torch.optim.AdamW(torch.nn.Linear(3, 2).parameters())
+    assert load_optimizer(tmp_path / "o", fresh)["epochs_done"] == 1
+    assert torch.equal(fresh.state_dict()["state"][0]["exp_avg"], opt.state_dict()["state"][0]["exp_avg"])
+    with pytest.raises(CheckpointMismatch, match="shape"):
+        load_optimizer(tmp_path / "o", torch.optim.AdamW(b.parameters()))
+    with pytest.raises(CheckpointMismatch, match="optimizer"):
+        load_optimizer(tmp_path / "o", torch.optim.SGD(a.parameters(), lr=0.1))
