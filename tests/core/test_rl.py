@@ -163,15 +163,13 @@ def probs_logits(model, ep):
     return model(GateBatch.from_episodes([ep]))[0][0, 0].double().numpy()
 
 
-@pytest.mark.parametrize("algo,clip_to,group_scale", [("grpo", "behaviour", "group"), ("ppo", "behaviour", "group"),
-                                                       ("grpo", "proximal", "global")])
-def test_bandit_increases_better_action(algo, clip_to, group_scale):
+@pytest.mark.parametrize("algo", ["grpo", "ppo"])
+def test_bandit_increases_better_action(algo):
     reference = gate(2)
     model = copy.deepcopy(reference)
     eps = bandit(reference)
     before = probs(model, eps)[:, 0, Binary.SLOW]
-    cfg = RLConfig(algo=algo, lr=3e-3, epochs=8, batch_episodes=8, lambda_call=0.01, clip_to=clip_to,
-                   group_scale=group_scale)
+    cfg = RLConfig(algo=algo, lr=3e-3, epochs=8, batch_episodes=8, lambda_call=0.01)
     stats = train_rl(model, reference, eps, cfg, cost_action=Binary.SLOW)
     after = probs(model, eps)[:, 0, Binary.SLOW]
     assert np.all(after > before + 0.05), (before, after)
@@ -261,24 +259,3 @@ def test_query_cost_lowers_query_rate():
     stats = train_rl(model, reference, eps, RLConfig(lr=3e-3, epochs=6, batch_episodes=8, lambda_call=0.05))
     assert stats.n_train_steps == len(eps) * (t - 1)  # frame 0 had a single allowed action
     assert probs(model, eps)[:, 1:, QCD.QUERY].mean() < before - 0.05
-
-
-def test_decoupled_objective_hand_computed():
-    from asscg.core.train.rl import decoupled_policy_objective
-
-    # b = 0.5, pi_prox = 0.8 (w = 1.6), pi_theta = 0.8 (r = 1): objective = 1.6 * A, gradient flows.
-    lb, lp = torch.tensor([math.log(0.5)]), torch.tensor([math.log(0.8)])
-    new = lp.clone().requires_grad_(True)
-    o = decoupled_policy_objective(new, lp, lb, torch.tensor([2.0]), clip=0.2, rho_max=10.0)
-    o.sum().backward()
-    assert float(o) == pytest.approx(3.2) and float(new.grad) == pytest.approx(3.2)
-    # The behaviour-clipped objective has rho = 1.6 > 1.2 at the same point: no gradient for A > 0.
-    new2 = lp.clone().requires_grad_(True)
-    clipped_policy_objective(new2, lb, torch.tensor([2.0]), clip=0.2, rho_max=10.0).sum().backward()
-    assert float(new2.grad) == 0.0
-    # r beyond 1 + eps with A > 0 is clipped (constant), w truncated at rho_max.
-    far = torch.tensor([math.log(0.8 * 1.5)])
-    o = decoupled_policy_objective(far, lp, torch.tensor([math.log(0.01)]), torch.tensor([1.0]), clip=0.2, rho_max=10.0)
-    assert float(o) == pytest.approx(10.0 * 1.2)
-    with pytest.raises(ValueError, match="clip_to"):
-        RLConfig(clip_to="old")

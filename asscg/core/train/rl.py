@@ -126,25 +126,6 @@ def clipped_policy_objective(logp_new: torch.Tensor, logp_behaviour: torch.Tenso
     return torch.minimum(rho * advantages, rho.clamp(1.0 - clip, 1.0 + clip) * advantages)
 
 
-def decoupled_policy_objective(logp_new: torch.Tensor, logp_prox: torch.Tensor, logp_behaviour: torch.Tensor,
-                               advantages: torch.Tensor, *, clip: float, rho_max: float) -> torch.Tensor:
-    """Decoupled clipped objective (Hilton et al. 2022, "batch size-invariance"; to be maximised).
-
-    The trust region is taken around the proximal policy pi_prox (the gate as it was when the round's data were
-    collected), the behaviour correction is a separate, truncated, constant weight:
-    ``w = min(pi_prox / b, rho_max)``, ``r = pi_theta / pi_prox``, ``objective = w * min(r A, clip(r, 1 - eps,
-    1 + eps) A)``.
-
-    Why: when the behaviour policy b is a tempered, epsilon-mixed copy of pi_prox, ``pi_prox / b`` is already
-    above 1 + eps for the gate's favourite action and below 1 - eps for rare ones. Clipping ``pi_theta / b``
-    then blocks every increase of a favourite action and every decrease of a rare one from the first step, so
-    the update drifts towards the rare actions. Clipping ``pi_theta / pi_prox`` starts every step at r = 1.
-    """
-    w = torch.exp(logp_prox - logp_behaviour).clamp(max=rho_max)
-    r = torch.exp(logp_new - logp_prox)
-    return w * torch.minimum(r * advantages, r.clamp(1.0 - clip, 1.0 + clip) * advantages)
-
-
 def kl_k3(logp_new_at_a: torch.Tensor, logp_ref_at_a: torch.Tensor) -> torch.Tensor:
     """Schulman's k3 KL estimator at the taken action: ``pi_ref/pi - log(pi_ref/pi) - 1`` (>= 0, 0 iff equal)."""
     d = logp_ref_at_a - logp_new_at_a
@@ -194,8 +175,6 @@ class RLConfig:
         advantage: GRPO advantage, "return_to_go" (per step) or "outcome" (episode return on every step).
         group_scale: GRPO advantage scale: "group" (divide by each group's std, the paper's GRPO) or "global"
             (centre per group, divide by one pooled RMS: a scene's weight follows how much its rollouts differ).
-        clip_to: what the clip range is around: "behaviour" (the paper: clip pi_theta / b) or "proximal"
-            (``decoupled_policy_objective``: clip pi_theta / pi_old, weight by the truncated pi_old / b).
         norm_adv: PPO only: normalise the GAE advantages over all training steps of the call (cleanrl's
             ``norm_adv``; GRPO advantages are group-normalised already).
         recompute_advantages: PPO only: recompute GAE and the lambda-return targets from the current value head
@@ -220,7 +199,6 @@ class RLConfig:
     batch_episodes: int = 16
     advantage: str = "return_to_go"
     group_scale: str = "group"
-    clip_to: str = "behaviour"
     norm_adv: bool = True
     recompute_advantages: bool = True
     seed: int = 0
@@ -230,8 +208,6 @@ class RLConfig:
             raise ValueError(f"RLConfig.algo must be 'grpo' or 'ppo', got {self.algo!r}")
         if self.advantage not in ("return_to_go", "outcome"):
             raise ValueError(f"RLConfig.advantage must be 'return_to_go' or 'outcome', got {self.advantage!r}")
-        if self.clip_to not in ("behaviour", "proximal"):
-            raise ValueError(f"RLConfig.clip_to must be 'behaviour' or 'proximal', got {self.clip_to!r}")
         if self.group_scale not in ("group", "global"):
             raise ValueError(f"RLConfig.group_scale must be 'group' or 'global', got {self.group_scale!r}")
         checks = {
@@ -445,11 +421,7 @@ def train_rl(model: nn.Module, reference_model: nn.Module, episodes: Sequence[Ep
                 logp = logp_all.gather(-1, a.unsqueeze(-1)).squeeze(-1)
 
                 # ALGO LOGIC: clipped truncated-IS objective, KL to the reference, entropy bonus, value loss.
-                if cfg.clip_to == "proximal":
-                    objective = decoupled_policy_objective(logp, col(logp_old), col(logp_b), adv, clip=cfg.clip,
-                                                           rho_max=cfg.rho_max)
-                else:
-                    objective = clipped_policy_objective(logp, col(logp_b), adv, clip=cfg.clip, rho_max=cfg.rho_max)
+                objective = clipped_policy_objective(logp, col(logp_b), adv, clip=cfg.clip, rho_max=cfg.rho_max)
                 policy_loss = -masked_mean(objective, mask)
                 kl_ref = masked_mean(kl_k3(logp, col(logp_ref)), mask)
                 ent = masked_mean(entropy(logits.float()), mask)
