@@ -163,13 +163,13 @@ def probs_logits(model, ep):
     return model(GateBatch.from_episodes([ep]))[0][0, 0].double().numpy()
 
 
-@pytest.mark.parametrize("algo", ["grpo", "ppo"])
-def test_bandit_increases_better_action(algo):
+@pytest.mark.parametrize("algo,group_scale", [("grpo", "group"), ("ppo", "group"), ("grpo", "global")])
+def test_bandit_increases_better_action(algo, group_scale):
     reference = gate(2)
     model = copy.deepcopy(reference)
     eps = bandit(reference)
     before = probs(model, eps)[:, 0, Binary.SLOW]
-    cfg = RLConfig(algo=algo, lr=3e-3, epochs=8, batch_episodes=8, lambda_call=0.01)
+    cfg = RLConfig(algo=algo, lr=3e-3, epochs=8, batch_episodes=8, lambda_call=0.01, group_scale=group_scale)
     stats = train_rl(model, reference, eps, cfg, cost_action=Binary.SLOW)
     after = probs(model, eps)[:, 0, Binary.SLOW]
     assert np.all(after > before + 0.05), (before, after)
