@@ -80,6 +80,20 @@ def save_checkpoint(path_stem: str | os.PathLike, model: nn.Module, meta: Mappin
     return atomic_write_json(meta_path, meta)
 
 
+def _read_verified_tensors(weights_path: Path, meta_path: Path, meta: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+    """The tensors of ``weights_path`` once its sha256 matches the one its metadata recorded."""
+    if not weights_path.exists():
+        raise FileNotFoundError(f"{weights_path}: no checkpoint weights file")
+    if sha256_file(weights_path) != meta.get("safetensors_sha256"):
+        raise CheckpointError(
+            f"{weights_path}: sha256 differs from {meta_path.name} (written by another save, or corrupted)"
+        )
+    try:
+        return load_file(weights_path, device="cpu")
+    except Exception as exc:  # safetensors raises its own SafetensorError for damaged files
+        raise CheckpointError(f"{weights_path}: unreadable safetensors file ({type(exc).__name__}: {exc})") from None
+
+
 def read_checkpoint_meta(path_stem: str | os.PathLike) -> dict[str, Any]:
     """The stored metadata of a checkpoint (e.g. to build a matching model before ``load_checkpoint``).
 
@@ -130,17 +144,7 @@ def load_checkpoint(
     if mismatched:
         raise CheckpointMismatch(f"{meta_path} does not fit the model:\n  " + "\n  ".join(mismatched))
 
-    if not weights_path.exists():
-        raise FileNotFoundError(f"{weights_path}: no checkpoint weights file")
-    digest = sha256_file(weights_path)
-    if digest != meta.get("safetensors_sha256"):
-        raise CheckpointError(
-            f"{weights_path}: sha256 differs from {meta_path.name} (written by another save, or corrupted)"
-        )
-    try:
-        state = load_file(weights_path, device="cpu")
-    except Exception as exc:  # safetensors raises its own SafetensorError for damaged files
-        raise CheckpointError(f"{weights_path}: unreadable safetensors file ({type(exc).__name__}: {exc})") from None
+    state = _read_verified_tensors(weights_path, meta_path, meta)
 
     own = model.state_dict()
     problems = [f"missing in checkpoint: {k}" for k in own if k not in state]
@@ -202,11 +206,7 @@ def load_optimizer(path_stem: str | os.PathLike, optimizer: torch.optim.Optimize
     if meta.get("optimizer") != type(optimizer).__name__:
         raise CheckpointMismatch(f"{meta_path}: optimizer={meta.get('optimizer')!r}, "
                                  f"this one is {type(optimizer).__name__}")
-    if not weights_path.exists():
-        raise FileNotFoundError(f"{weights_path}: no optimizer state file")
-    if sha256_file(weights_path) != meta.get("safetensors_sha256"):
-        raise CheckpointError(f"{weights_path}: sha256 differs from {meta_path.name} (written by another save, "
-                              "or corrupted)")
+    tensors = _read_verified_tensors(weights_path, meta_path, meta)
     groups = meta["param_groups"]
     own = optimizer.state_dict()["param_groups"]
     if [len(g["params"]) for g in groups] != [len(g["params"]) for g in own]:
@@ -214,9 +214,9 @@ def load_optimizer(path_stem: str | os.PathLike, optimizer: torch.optim.Optimize
                                  f"this optimizer has {[len(g['params']) for g in own]}")
     params = [p for g in optimizer.param_groups for p in g["params"]]
     state: dict[int, dict[str, Any]] = {}
-    for key, v in load_file(weights_path, device="cpu").items():
+    for key, v in tensors.items():
         i, name = key.split("/", 1)
-        if name.startswith("exp_avg") and v.shape != params[int(i)].shape:
+        if v.ndim > 0 and v.shape != params[int(i)].shape:  # moments / momentum buffers are shaped like their param
             raise CheckpointMismatch(f"{weights_path}: state {key} has shape {list(v.shape)}, parameter {i} has "
                                      f"{list(params[int(i)].shape)}")
         state.setdefault(int(i), {})[name] = v

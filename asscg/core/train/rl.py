@@ -111,8 +111,8 @@ def global_scale(centred: Sequence[np.ndarray], eps: float = 1e-8) -> list[np.nd
     """
     pool = np.concatenate([np.ravel(a) for a in centred]) if centred else np.zeros(0)
     nz = pool[pool != 0.0]
-    rms = float(np.sqrt(np.mean(nz ** 2))) if nz.size else 0.0
-    return [np.asarray(a, np.float64) / (rms + eps) if rms > 0 else np.asarray(a, np.float64) for a in centred]
+    rms = float(np.sqrt(np.mean(nz ** 2))) if nz.size else 1.0
+    return [np.asarray(a, np.float64) / (rms + eps) for a in centred]
 
 
 def clipped_policy_objective(logp_new: torch.Tensor, logp_behaviour: torch.Tensor, advantages: torch.Tensor, *,
