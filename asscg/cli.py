@@ -318,10 +318,15 @@ def intervals(scene: Optional[list[str]] = typer.Option(None, "--scene", help="T
               executor: str = typer.Option("local", "--executor", help="serial | local | ray"),
               workers: int = typer.Option(1, "--workers", help="parallel scenes"),
               timelines: bool = typer.Option(True, "--timelines/--no-timelines", help="draw one PNG per scene"),
+              prune: bool = typer.Option(False, "--prune/--no-prune",
+                                         help="skip rollouts that cannot be failures (their delta is NaN)"),
+              reuse: Optional[Path] = typer.Option(None, "--reuse",
+                                                   help="earlier --out whose deltas to take over (coarser --every)"),
               threads: int = THREADS_OPT):
     """Equivalent / effective / failure intervals of episodes (paper 3.2); prints them and draws timelines.
 
-    Scenes are analysed through the executor and each is saved to OUT/scenes/ when done, so a rerun resumes."""
+    Scenes are analysed through the executor and each is saved to OUT/scenes/ when done, so a rerun resumes;
+    ``--reuse`` refines an earlier run's candidate grid at the cost of the new candidates only."""
     from .adapters.nuplan_like.intervals import IntervalConfig, analyse_scenes, draw_timeline, format_intervals, save
     from .core.protocols import Scenario
 
@@ -342,8 +347,8 @@ def intervals(scene: Optional[list[str]] = typer.Option(None, "--scene", help="T
     if not scenes:
         _fail("give --scene TYPE/SEED or --split NAME")
     try:
-        cfg = IntervalConfig(base=base, tau_sim=tau_sim, tau_perf=tau_perf, every=every)
-        results = analyse_scenes(scenes, out, cfg, executor=executor, workers=workers)
+        cfg = IntervalConfig(base=base, tau_sim=tau_sim, tau_perf=tau_perf, every=every, prune=prune)
+        results = analyse_scenes(scenes, out, cfg, executor=executor, workers=workers, reuse=reuse)
     except ValueError as exc:
         _fail(str(exc))
     for res in results:

@@ -10,6 +10,12 @@ fast-slow adapter (synchronous slow calls, the core's ``GuidanceBuffer`` semanti
   (CACHE at t, DROP if the buffer is empty); every later frame follows the base schedule. ``delta_t =
   score(query) - score(no query)`` (one of the two branches is the base episode itself).
 
+Two exact savings: with ``prune`` the rollout is skipped where it cannot produce a failure (a frame where the base
+does not query, in an episode whose base score is at most ``tau_perf``: the inserted query would have to score
+below 0); its delta is NaN. With ``reuse`` (:func:`analyse_scenes`) the deltas of an earlier run on a coarser
+candidate grid are taken over, after checking that the base episode replays identically (same score, same
+query frames), so refining ``every`` 10 -> 5 costs only the new candidates.
+
 Intervals, from those measurements:
 
 * **effective** ``[q_k, q_{k+1})``: the cache-validity windows of the base schedule's queries;
@@ -48,6 +54,7 @@ class IntervalConfig:
         tau_perf: score points [0-100 scale] by which a query must worsen the final score to be a failure.
         every: candidate frames for the failure test are t = 0, every, 2 * every, ... [frames].
         max_reuse_age: the buffer's reuse limit [frames] (None = unlimited), as ``runtime.max_reuse_age``.
+        prune: skip the rollouts that cannot be failures (see the module docstring); their delta is NaN.
     """
 
     base: str = "every_10"
@@ -55,6 +62,7 @@ class IntervalConfig:
     tau_perf: float = 1.0
     every: int = 5
     max_reuse_age: int | None = None
+    prune: bool = False
 
     def __post_init__(self):
         if self.every < 1:
@@ -139,8 +147,17 @@ def _spans(frames: Sequence[int], n: int) -> list[tuple[int, int]]:
     return [(a, (q[i + 1] if i + 1 < len(q) else n)) for i, a in enumerate(q)]
 
 
-def analyse_scene(scenario: Scenario, cfg: IntervalConfig = IntervalConfig(), *, bench=None, adapter=None) -> SceneIntervals:
-    """Measure the intervals of one scene (see the module docstring)."""
+def analyse_scene(scenario: Scenario, cfg: IntervalConfig = IntervalConfig(), *, bench=None, adapter=None,
+                  known: "SceneIntervals | None" = None) -> SceneIntervals:
+    """Measure the intervals of one scene (see the module docstring).
+
+    Args:
+        known: an earlier measurement of this scene with the same base, thresholds and reuse age; its finite
+            deltas are taken over for the candidate frames both runs share.
+
+    Raises:
+        ValueError: ``known`` is for another scene or its base episode does not replay identically.
+    """
     from .benchmark import NuplanLikeBenchmark
     from .fastslow import FastSlowAdapter
 
@@ -165,11 +182,26 @@ def analyse_scene(scenario: Scenario, cfg: IntervalConfig = IntervalConfig(), *,
             break
     base_score = float(bench.score().score)
     query_frames = list(ep.queries)
+    reused: dict[int, float] = {}
+    if known is not None:
+        if known.scene_id != scenario.scene_id:
+            raise ValueError(f"intervals: reuse of {known.scene_id} offered for {scenario.scene_id}")
+        if known.query_frames != query_frames or abs(known.base_score - base_score) > 1e-6:
+            raise ValueError(f"intervals: {scenario.scene_id} does not replay the earlier base episode (score "
+                             f"{known.base_score:.4f} -> {base_score:.4f}, queries {len(known.query_frames)} -> "
+                             f"{len(query_frames)}); its deltas cannot be reused")
+        reused = {t: d for t, d in zip(known.candidates, known.delta) if np.isfinite(d)}
     deltas = []
     cands = sorted(snaps)
     for t in cands:
         snap, base_action = snaps[t]
         base_queried = t in query_frames
+        if t in reused:
+            deltas.append(reused[t])
+            continue
+        if cfg.prune and not base_queried and base_score <= cfg.tau_perf:
+            deltas.append(float("nan"))  # the inserted query would need a score below 0 to be a failure
+            continue
         alt = snap.fork()
         alt.step(forced=QCD.CACHE if base_queried else QCD.QUERY)
         alt_score = alt.finish()
@@ -231,7 +263,8 @@ def draw_timeline(res: SceneIntervals, path: str | Path) -> Path:
 
 def format_intervals(res: SceneIntervals) -> str:
     fmt = lambda spans: ", ".join(f"[{a},{b})" for a, b in spans) or "none"  # noqa: E731
-    worst = min(res.delta) if res.delta else float("nan")
+    finite = [d for d in res.delta if np.isfinite(d)]
+    worst = min(finite) if finite else float("nan")
     lines = [f"scene {res.scene_id} ({res.scenario_type}), base {res.base}: score {res.base_score:.2f}, "
              f"{len(res.query_frames)} queries",
              f"  effective intervals : {fmt(res.effective)}",
@@ -246,7 +279,7 @@ def statistics(results: Sequence[SceneIntervals], tau_perf: float) -> dict[str, 
     with_fail = [r.scene_id for r in results if r.has_failure]
     eq_len = [b - a for r in results for a, b in r.equivalent]
     ef_len = [b - a for r in results for a, b in r.effective]
-    deltas = [d for r in results for d in r.delta]
+    deltas = [d for r in results for d in r.delta if np.isfinite(d)]  # pruned candidates are NaN
     return {"n_scenes": n, "scenes_with_failure": len(with_fail), "fraction_with_failure": len(with_fail) / max(1, n),
             "failure_scenes": with_fail, "tau_perf": tau_perf,
             "mean_equivalent_len": float(np.mean(eq_len)) if eq_len else 0.0,
@@ -261,10 +294,25 @@ def _scene_path(out: Path, scene_id: str) -> Path:
     return out / "scenes" / f"{scene_id.replace('/', '_')}.json"
 
 
-def _analyse_one(job: tuple[Scenario, dict]) -> dict:
+def _analyse_one(job: tuple[Scenario, dict, dict | None]) -> dict:
     """Worker entry point (picklable): one scene's intervals as a dict."""
-    scenario, cfg = job
-    return asdict(analyse_scene(scenario, IntervalConfig(**cfg)))
+    scenario, cfg, known = job
+    return asdict(analyse_scene(scenario, IntervalConfig(**cfg), known=_from_dict(known) if known else None))
+
+
+_DEFAULTS = asdict(IntervalConfig())
+
+
+def _config_of(d: dict, path: Path) -> dict:
+    """The recorded config of a result file, with fields added since it was written at their defaults."""
+    cfg = d.get("config")
+    if not isinstance(cfg, dict):
+        raise ValueError(f"{path}: no 'config' recorded; not an intervals result file")
+    return {**_DEFAULTS, **cfg}
+
+
+#: config fields that change which candidates are measured but not what a measured delta is
+_GRID_FIELDS = ("every", "prune")
 
 
 def _from_dict(d: dict) -> SceneIntervals:
@@ -275,11 +323,17 @@ def _from_dict(d: dict) -> SceneIntervals:
 
 
 def analyse_scenes(scenes: Sequence[Scenario], out: str | Path, cfg: IntervalConfig = IntervalConfig(), *,
-                   executor: str = "local", workers: int | None = 1, chunk: int = 4) -> list[SceneIntervals]:
+                   executor: str = "local", workers: int | None = 1, chunk: int = 4,
+                   reuse: str | Path | None = None) -> list[SceneIntervals]:
     """Analyse (or resume) many scenes through the core executor, one result file per scene.
 
     Every finished scene is written atomically to ``out/scenes/<scene>.json`` as soon as its chunk completes; a
     rerun with the same config skips those scenes, one with a different config refuses to mix them (ValueError).
+
+    Args:
+        reuse: the output directory of an earlier run whose config differs at most in ``every`` / ``prune``;
+            its measured deltas are taken over where the candidate frames coincide (the base episode is
+            replayed and checked first). Scenes it lacks are measured in full.
     """
     from asscg.core.executor import make_executor
 
@@ -291,15 +345,27 @@ def analyse_scenes(scenes: Sequence[Scenario], out: str | Path, cfg: IntervalCon
         path = _scene_path(out, sc.scene_id)
         if path.is_file():
             d = json.loads(path.read_text())
-            if d.get("config") != want:
+            if _config_of(d, path) != want:
                 raise ValueError(f"{path} was measured with {d.get('config')}, not {want}; use another --out")
             done[sc.scene_id] = _from_dict(d)
     todo = [sc for sc in scenes if sc.scene_id not in done]
+    known: dict[str, dict] = {}
+    if reuse is not None:
+        same = {k: v for k, v in want.items() if k not in _GRID_FIELDS}
+        for sc in todo:
+            path = _scene_path(Path(reuse), sc.scene_id)
+            if path.is_file():
+                d = json.loads(path.read_text())
+                got = {k: v for k, v in _config_of(d, path).items() if k not in _GRID_FIELDS}
+                if got != same:
+                    raise ValueError(f"{path} was measured with {d.get('config')}; only 'every' and 'prune' may "
+                                     f"differ from {want} for its deltas to be reused")
+                known[sc.scene_id] = d
     ex = make_executor(executor, workers)
     try:
         for i in range(0, len(todo), chunk):
             batch = todo[i:i + chunk]
-            for sc, d in zip(batch, ex.map(_analyse_one, [(sc, want) for sc in batch],
+            for sc, d in zip(batch, ex.map(_analyse_one, [(sc, want, known.get(sc.scene_id)) for sc in batch],
                                            desc=f"intervals {len(done)}/{len(scenes)}")):
                 atomic_write_json(_scene_path(out, sc.scene_id), d)
                 done[sc.scene_id] = _from_dict(d)

@@ -106,10 +106,11 @@ def test_analyse_scenes_resumes_and_refuses_a_mixed_config(tmp_path, monkeypatch
     calls = []
 
     def toy_one(job):  # the serial executor runs it in-process, so the toy world can stand in
-        scenario, cfg = job
+        scenario, cfg, known = job
         calls.append(scenario.scene_id)
         from dataclasses import asdict
-        return asdict(analyse_scene(scenario, IntervalConfig(**cfg), bench=_Bench(), adapter=_Adapter()))
+        return asdict(analyse_scene(scenario, IntervalConfig(**cfg), bench=_Bench(), adapter=_Adapter(),
+                                    known=iv._from_dict(known) if known else None))
 
     monkeypatch.setattr(iv, "_analyse_one", toy_one)
     cfg = IntervalConfig(base="every_10", every=5)
@@ -121,3 +122,75 @@ def test_analyse_scenes_resumes_and_refuses_a_mixed_config(tmp_path, monkeypatch
     assert both[0].failure == first[0].failure == [(20, 25)] and both[0].effective == first[0].effective
     with pytest.raises(ValueError, match="measured with"):
         iv.analyse_scenes(scenes, tmp_path, IntervalConfig(base="every_10", every=10), executor="serial")
+
+
+def _count_rollouts(monkeypatch):
+    import asscg.adapters.nuplan_like.intervals as iv
+
+    n = {"finish": 0}
+    orig = iv._Episode.finish
+
+    def counted(self):
+        n["finish"] += 1
+        return orig(self)
+
+    monkeypatch.setattr(iv._Episode, "finish", counted)
+    return n
+
+
+def test_prune_skips_only_rollouts_that_cannot_fail(monkeypatch):
+    n = _count_rollouts(monkeypatch)
+    full = analyse_scene(SC, IntervalConfig(base="every_10", every=5, tau_perf=95.0), bench=_Bench(), adapter=_Adapter())
+    assert n["finish"] == 11
+    pruned = analyse_scene(SC, IntervalConfig(base="every_10", every=5, tau_perf=95.0, prune=True), bench=_Bench(),
+                           adapter=_Adapter())
+    assert n["finish"] == 11 + 5  # base 90 <= tau 95: only the base's own query frames 10..50 are rolled out
+    d_full, d_pruned = dict(zip(full.candidates, full.delta)), dict(zip(pruned.candidates, pruned.delta))
+    assert all(np.isnan(d_pruned[t]) for t in (5, 15, 25, 35, 45, 55))
+    assert all(d_pruned[t] == d_full[t] for t in (10, 20, 30, 40, 50))
+    assert pruned.failure == full.failure == []  # the verdict is the same by construction
+    assert "worst delta" in format_intervals(pruned)
+    assert statistics([pruned], 95.0)["fraction_candidates_query_worse"] == 0.0
+    # with a base above tau_perf nothing is pruned
+    assert not np.isnan(analyse_scene(SC, IntervalConfig(every=5, prune=True), bench=_Bench(),
+                                      adapter=_Adapter()).delta).any()
+
+
+def test_reuse_refines_a_coarser_grid_and_checks_the_replay(tmp_path, monkeypatch):
+    import asscg.adapters.nuplan_like.intervals as iv
+
+    coarse = analyse_scene(SC, IntervalConfig(every=10), bench=_Bench(), adapter=_Adapter())
+    n = _count_rollouts(monkeypatch)
+    fine = analyse_scene(SC, IntervalConfig(every=5), bench=_Bench(), adapter=_Adapter(), known=coarse)
+    assert n["finish"] == 6  # the candidates 5, 15, ..., 55 only
+    assert (fine.candidates, fine.delta) == (lambda r: (r.candidates, r.delta))(
+        analyse_scene(SC, IntervalConfig(every=5), bench=_Bench(), adapter=_Adapter()))
+    from dataclasses import replace
+    with pytest.raises(ValueError, match="does not replay"):
+        analyse_scene(SC, IntervalConfig(every=5), bench=_Bench(), adapter=_Adapter(),
+                      known=replace(coarse, base_score=12.0))
+    with pytest.raises(ValueError, match="offered for"):
+        analyse_scene(SC, IntervalConfig(every=5), bench=_Bench(), adapter=_Adapter(),
+                      known=replace(coarse, scene_id="toy/9"))
+
+    # through analyse_scenes: a threshold change refuses the reuse, an old file without 'prune' is accepted
+    def toy_one(job):
+        scenario, cfg, known = job
+        from dataclasses import asdict
+        return asdict(analyse_scene(scenario, IntervalConfig(**cfg), bench=_Bench(), adapter=_Adapter(),
+                                    known=iv._from_dict(known) if known else None))
+
+    monkeypatch.setattr(iv, "_analyse_one", toy_one)
+    iv.analyse_scenes([SC], tmp_path / "coarse", IntervalConfig(every=10), executor="serial")
+    f = tmp_path / "coarse" / "scenes" / "toy_0.json"
+    import json
+    d = json.loads(f.read_text())
+    del d["config"]["prune"]  # written before the field existed
+    f.write_text(json.dumps(d))
+    n["finish"] = 0
+    out = iv.analyse_scenes([SC], tmp_path / "fine", IntervalConfig(every=5, prune=True), executor="serial",
+                            reuse=tmp_path / "coarse")
+    assert n["finish"] == 6 and out[0].failure == fine.failure
+    with pytest.raises(ValueError, match="only 'every' and 'prune'"):
+        iv.analyse_scenes([SC], tmp_path / "fine2", IntervalConfig(every=5, tau_perf=2.0), executor="serial",
+                          reuse=tmp_path / "coarse")
