@@ -92,15 +92,21 @@ def _behaviour(model: GateNetwork, samples: list[SceneSample], group: int, seed:
     return out
 
 
-def train_gate_rl(samples: list[SceneSample], out: Path, sl_stem: Path, *, lambda_slow: float, rounds: int = 3,
-                  group: int = 8, epochs: int = 8, seed: int = 0) -> Path:
+def train_gate_rl(samples: list[SceneSample], out: Path, sl_stem: Path, *, lambda_slow: float, rounds: int = 1,
+                  group: int = 8, epochs: int = 8, seed: int = 0, group_scale: str = "global") -> Path:
+    """GRPO on the binary action from the SL gate (see the module docstring).
+
+    ``lambda_slow`` is the cost of one slow call in PDMS/100 units (0.003 = 0.3 PDMS points). ``group_scale``
+    "global" divides the centred rewards by one pooled RMS: with per-scene std, a scene whose two branches
+    differ by 0.1 PDMS weighs as much as a rescue worth 90.
+    """
     stem = out / "gate_rl"
     if stem.with_suffix(".json").exists():
         return stem
     reference, _ = load_gate(sl_stem)
     model = copy.deepcopy(reference)
     cfg = RLConfig(algo="grpo", gamma=1.0, lambda_call=lambda_slow, advantage="outcome", epochs=epochs,
-                   batch_episodes=64, lr=3e-4, beta=0.02)
+                   batch_episodes=64, lr=3e-4, beta=0.02, group_scale=group_scale)
     last = {}
     for r in range(rounds):
         episodes = _behaviour(model, samples, group, seed * 100 + r)
@@ -110,5 +116,6 @@ def train_gate_rl(samples: list[SceneSample], out: Path, sl_stem: Path, *, lambd
         model.eval()
         last = stats.last
     save_gate(stem, model, "binary", {"row": "gate_rl", "lambda_slow": lambda_slow, "rounds": rounds,
+                                      "group_scale": group_scale,
                                       "train_stats": last})
     return stem

@@ -32,13 +32,13 @@ class Preset:
     test_seeds: int = 2
     fast_epochs: int = 30
     slow_epochs: int = 30
-    gate_rounds: int = 3
-    lambda_slow: float = 0.01
+    gate_rounds: int = 1
+    lambda_slow: float = 0.003  # 0.3 PDMS points per slow call; 0.01 (1 point) made GRPO drop the slow branch
     navhard_fraction: float = 0.33
     head: str = "mlp"
 
 
-PRESETS = {"quick": Preset(), "full": Preset(20, 6, 6, 60, 40, 4)}
+PRESETS = {"quick": Preset(), "full": Preset(20, 6, 6, 60, 40, 2)}
 BATCH_SIZE = 32
 
 
