@@ -92,6 +92,12 @@ def _behaviour(model: GateNetwork, samples: list[SceneSample], group: int, seed:
     return out
 
 
+def rl_config(lambda_slow: float, group_scale: str = "global", epochs: int = 8) -> RLConfig:
+    """The gate's GRPO settings (outcome advantages over the G samples of a scene, KL to the SL gate)."""
+    return RLConfig(algo="grpo", gamma=1.0, lambda_call=lambda_slow, advantage="outcome", epochs=epochs,
+                    batch_episodes=64, lr=3e-4, beta=0.02, group_scale=group_scale)
+
+
 def train_gate_rl(samples: list[SceneSample], out: Path, sl_stem: Path, *, lambda_slow: float, rounds: int = 1,
                   group: int = 8, epochs: int = 8, seed: int = 0, group_scale: str = "global") -> Path:
     """GRPO on the binary action from the SL gate (see the module docstring).
@@ -105,8 +111,7 @@ def train_gate_rl(samples: list[SceneSample], out: Path, sl_stem: Path, *, lambd
         return stem
     reference, _ = load_gate(sl_stem)
     model = copy.deepcopy(reference)
-    cfg = RLConfig(algo="grpo", gamma=1.0, lambda_call=lambda_slow, advantage="outcome", epochs=epochs,
-                   batch_episodes=64, lr=3e-4, beta=0.02, group_scale=group_scale)
+    cfg = rl_config(lambda_slow, group_scale, epochs)
     last = {}
     for r in range(rounds):
         episodes = _behaviour(model, samples, group, seed * 100 + r)

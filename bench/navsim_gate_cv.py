@@ -1,0 +1,83 @@
+"""navsim_like gate settings by 2-fold cross-validation over the navval seeds (navtest is never read).
+
+Both branches of a trained run score every navval scene once; for each fold (train on one navval seed's scenes,
+score on the other's) and each training seed, the SL gate is fitted and GRPO (the preset's settings) is run from
+it at every lambda_slow. Prints held-out PDMS and slow usage per setting; writes OUT/gate_cv.json.
+
+    .venv/bin/python bench/navsim_gate_cv.py --models RUN/models --out runs/navsim_gate_cv --lambdas 0,0.003,0.01
+"""
+
+import argparse
+import copy
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from asscg.adapters.navsim_like.adapter import NavsimAdapter, NavsimLikeBenchmark
+from asscg.adapters.navsim_like.gate import SceneSample, _arrays, _behaviour, new_gate, rl_config
+from asscg.adapters.navsim_like.run import branch_scores
+from asscg.adapters.navsim_like.store import SceneStore
+from asscg.core.actions import Binary
+from asscg.core.gate_io import GateBatch
+from asscg.core.io import atomic_write_json
+from asscg.core.train.rl import train_rl
+from asscg.core.train.sft import SFTConfig, train_sft
+
+
+def p_slow(model, samples: list[SceneSample]) -> np.ndarray:
+    with torch.no_grad():
+        logits, _ = model(GateBatch.from_episodes([_arrays(s, 0) for s in samples]))
+    return torch.softmax(logits[:, 0], -1)[:, 1].numpy()
+
+
+def scored(samples: list[SceneSample], slow: np.ndarray) -> tuple[float, float]:
+    """(mean PDMS, slow share) of choosing slow where ``slow`` is True."""
+    return float(np.mean([s.slow if x else s.fast for s, x in zip(samples, slow)])), float(np.mean(slow))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--models", type=Path, required=True)
+    ap.add_argument("--out", type=Path, default=Path("runs/navsim_gate_cv"))
+    ap.add_argument("--lambdas", default="0,0.003,0.01")
+    ap.add_argument("--rounds", type=int, default=1)
+    ap.add_argument("--seeds", type=int, default=3)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    samples = branch_scores(NavsimLikeBenchmark(SceneStore()), NavsimAdapter(args.models), "navval")
+    seed_of = lambda s: s.scene_id.split("/")[1]  # noqa: E731  (scene ids are TYPE/SEED/T0)
+    folds = sorted({seed_of(s) for s in samples})
+    lambdas = [float(x) for x in args.lambdas.split(",")]
+    res: dict[str, list] = {"fast": [], "slow": [], "sl": [], **{f"rl_{lam:g}": [] for lam in lambdas}}
+    for held in folds:
+        train = [s for s in samples if seed_of(s) != held]
+        test = [s for s in samples if seed_of(s) == held]
+        res["fast"].append(scored(test, np.zeros(len(test), bool)))
+        res["slow"].append(scored(test, np.ones(len(test), bool)))
+        for seed in range(args.seeds):
+            sl = new_gate(train[0].tokens.shape[1], train[0].cues.shape[0], seed)
+            train_sft(sl, [_arrays(s, int(s.slow > s.fast)) for s in train],
+                      SFTConfig(epochs=60, batch_size=32, lr=1e-3, seed=seed), progress=False)
+            sl.eval()
+            res["sl"].append(scored(test, p_slow(sl, test) > 0.5))
+            for lam in lambdas:
+                model = copy.deepcopy(sl)
+                for r in range(args.rounds):
+                    episodes = _behaviour(model, train, 8, seed * 100 + r)
+                    model.train()
+                    train_rl(model, sl, episodes, dataclasses.replace(rl_config(lam), seed=seed * 100 + r),
+                             cost_action=int(Binary.SLOW))
+                    model.eval()
+                res[f"rl_{lam:g}"].append(scored(test, p_slow(model, test) > 0.5))
+    summary = {k: {"pdms": float(np.mean([v[0] for v in vals])), "slow_share": float(np.mean([v[1] for v in vals]))}
+               for k, vals in res.items()}
+    for k, v in summary.items():
+        print(f"{k:>10}: held-out PDMS {v['pdms']:.2f}  slow {100 * v['slow_share']:.0f} %")
+    atomic_write_json(args.out / "gate_cv.json", {"folds": folds, "rounds": args.rounds, "seeds": args.seeds,
+                                                  "summary": summary})
+
+
+if __name__ == "__main__":
+    main()
