@@ -17,6 +17,8 @@
   slow planner's plan read back from the latent (:func:`slow_plan_anchor`; the residual head is zero-initialised).
   The score head ranks it against the free modes, so the planner follows the slow plan where its own 40 m view
   is not enough and overrules it where the plan is stale or wrong.
+* ``age_input``: the guidance adapter also reads the latent's age (frames since its query, log-scaled to [0, 1]
+  at ``AGE_SCALE_FRAMES``), so a cached plan is discounted by how old it is rather than guessed from the scene.
 """
 
 from __future__ import annotations
@@ -31,6 +33,13 @@ from . import features as fx
 
 N_STEPS = 16
 STEP_S = 0.5
+AGE_SCALE_FRAMES = 150  # one nuplan_like episode: age feature = log1p(age) / log1p(150), 1.0 at the episode length
+
+
+def age_feature(age: torch.Tensor) -> torch.Tensor:
+    """[B] guidance ages [frames] -> [B, 1] log-scaled feature (0 = fresh)."""
+    age = torch.as_tensor(age, dtype=torch.float32).clamp(min=0)
+    return (torch.log1p(age) / torch.log1p(torch.tensor(float(AGE_SCALE_FRAMES))))[:, None]
 
 
 @dataclass(frozen=True)
@@ -46,9 +55,14 @@ class FastPlannerConfig:
     n_guidance_tokens: int = 2
     ff_mult: int = 2
     guided_mode: bool = True
+    age_input: bool = False
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        # fields added after weights were published are left out at their defaults, so those weights still load
+        return {k: v for k, v in asdict(self).items() if not (k in _ADDED_LATER and v == _ADDED_LATER[k])}
+
+
+_ADDED_LATER = {"age_input": False}
 
 
 def _mlp(i: int, d: int) -> nn.Sequential:
@@ -128,7 +142,7 @@ class FastPlanner(nn.Module):
         d = cfg.d_model
         self.encoder = VectorEncoder(cfg)
         self.mode_emb = nn.Parameter(torch.randn(cfg.n_modes, d) * 0.1)
-        self.guidance_adapter = nn.Sequential(nn.Linear(cfg.guidance_dim, d), nn.ReLU(),
+        self.guidance_adapter = nn.Sequential(nn.Linear(cfg.guidance_dim + int(cfg.age_input), d), nn.ReLU(),
                                               nn.Linear(d, d * cfg.n_guidance_tokens))
         self.blocks = nn.ModuleList(DecoderBlock(d, cfg.n_heads, cfg.ff_mult) for _ in range(cfg.decoder_blocks))
         self.norm = nn.LayerNorm(d)
@@ -140,15 +154,22 @@ class FastPlanner(nn.Module):
             nn.init.zeros_(self.guided_res_head[2].weight)
             nn.init.zeros_(self.guided_res_head[2].bias)
 
-    def guidance_tokens(self, guidance: torch.Tensor | None) -> torch.Tensor | None:
+    def guidance_tokens(self, guidance: torch.Tensor | None, age: torch.Tensor | None = None) -> torch.Tensor | None:
+        """Guidance latent [B, G] (+ its age [B] frames when ``age_input``; None = fresh) -> tokens [B, T, D]."""
         if guidance is None:
             return None
-        return self.guidance_adapter(guidance).view(guidance.shape[0], self.cfg.n_guidance_tokens, self.cfg.d_model)
+        x = guidance
+        if self.cfg.age_input:
+            age = torch.zeros(guidance.shape[0]) if age is None else age
+            x = torch.cat([guidance, age_feature(age)], -1)
+        return self.guidance_adapter(x).view(guidance.shape[0], self.cfg.n_guidance_tokens, self.cfg.d_model)
 
-    def decode(self, tokens, mask, guidance: torch.Tensor | None):
+    def decode(self, tokens, mask, guidance: torch.Tensor | None, age: torch.Tensor | None = None):
+        """Modes from encoded tokens; ``age``: frames since the guidance was queried (ignored without
+        ``age_input``)."""
         b = tokens.shape[0]
         m = self.cfg.n_modes
-        h = self.guidance_tokens(guidance)
+        h = self.guidance_tokens(guidance, age)
         x = self.mode_emb[None].expand(b, -1, -1) + tokens[:, :1]
         guided = h is not None and self.cfg.guided_mode
         self_mask = None
@@ -167,9 +188,10 @@ class FastPlanner(nn.Module):
             traj = torch.cat([traj, slow_plan_anchor(guidance)[:, None] + res], 1)
         return traj, self.score_head(x).squeeze(-1)
 
-    def forward(self, feats: dict[str, torch.Tensor], guidance: torch.Tensor | None = None):
+    def forward(self, feats: dict[str, torch.Tensor], guidance: torch.Tensor | None = None,
+                age: torch.Tensor | None = None):
         tokens, mask = self.encoder(feats)
-        return self.decode(tokens, mask, guidance)
+        return self.decode(tokens, mask, guidance, age)
 
 
 def slow_plan_anchor(guidance: torch.Tensor) -> torch.Tensor:

@@ -24,6 +24,7 @@ so a generator bump regenerates them. Run::
 from __future__ import annotations
 
 import argparse
+import copy
 import hashlib
 import json
 import logging
@@ -43,7 +44,7 @@ from asscg.core.protocols import Scenario
 from . import features as fx
 from .benchmark import NuplanLikeBenchmark, cache_root
 from .fast_model import FastPlanner, FastPlannerConfig, to_torch
-from .fastslow import OUT_SCALE
+from .fastslow import OUT_SCALE, route_frame_trajectory
 from asscg.core.checkpoint import load_checkpoint, read_checkpoint_meta
 
 from .fastslow import DEFAULT_WEIGHTS, FastSlowAdapter, model_meta, route_frame_target, save_fast_planner
@@ -67,6 +68,11 @@ class FastTrainConfig:
         null_weight: stage (iii) also trains the unguided decoding on the guided samples with this weight;
         base_lr_mult_iii: learning-rate factor of the pre-trained (non-injection) weights in stage (iii).
         slow_budget: the slow planner's budget used for the labels' latents (match the adapter's default).
+        age_input: the planner reads each latent's age (``FastPlannerConfig.age_input``); stage (iii) feeds the
+        true age of every fresh / stale / first latent.
+        guided_dagger_every: after stage (iii), one aggregation round per entry: the guided planner drives every
+        training scene querying every K frames (150 = First-then-Cache), the expert labels the states it reaches,
+        and stage (iii) continues for ``epochs_iii // 2`` epochs on all data. Empty = none.
         out: checkpoint stem; seed: torch / sampling seed.
     """
 
@@ -88,6 +94,8 @@ class FastTrainConfig:
     base_lr_mult_iii: float = 0.3
     null_weight: float = 1.0
     d_model: int = 64
+    age_input: bool = False
+    guided_dagger_every: tuple[int, ...] = ()
     seed: int = 0
     out: str = str(DEFAULT_WEIGHTS)
 
@@ -100,8 +108,10 @@ def _target(obs, traj) -> np.ndarray:
 
 
 def collect_scene(bench: NuplanLikeBenchmark, scenario: Scenario, stride: int, slow: DeliberativePlanner,
-                  driver: FastSlowAdapter | None = None) -> dict[str, np.ndarray]:
-    """Label one episode; ``driver`` None drives with the expert, else with the fast planner (+ slow guidance)."""
+                  driver: FastSlowAdapter | None = None, query_every: int | None = None) -> dict[str, np.ndarray]:
+    """Label one episode; ``driver`` None drives with the expert, else with the fast planner -- alone, or with
+    ``query_every`` guided by a slow query every that many frames, cached in between (its age fed as the
+    adapter would), so the labels cover the states that schedules with stale guidance reach."""
     obs = bench.reset(scenario)
     expert = ExpertPlanner()
     expert.reset(scenario)
@@ -109,6 +119,7 @@ def collect_scene(bench: NuplanLikeBenchmark, scenario: Scenario, stride: int, s
         driver.reset(scenario)
     feats, targets, latents, frames = [], [], [], []
     z = None
+    cached, cached_at = None, 0
     for t in range(bench.n_frames):
         traj = expert.plan(bench.privileged_state())
         if t % stride == 0:
@@ -118,7 +129,12 @@ def collect_scene(bench: NuplanLikeBenchmark, scenario: Scenario, stride: int, s
             latents.append(z)
             frames.append(t)
         plan = traj
-        if driver is not None:  # the stage-(i) planner drives alone (its guidance path is not trained yet)
+        if driver is not None and query_every:
+            if t % query_every == 0:
+                cached, cached_at = encode_decision(slow.plan(obs), obs), t
+            modes, probs = driver.plan_modes(driver.encode(obs), cached, t - cached_at)
+            plan = route_frame_trajectory(obs, modes[int(np.argmax(probs))])
+        elif driver is not None:  # the stage-(i) planner drives alone (its guidance path is not trained yet)
             plan = driver.plan_fast(obs, driver.encode(obs), None)
         out = bench.step(plan)
         obs = out.observation
@@ -160,16 +176,19 @@ def split_scenes(split: str, max_per_type: int | None) -> list[Scenario]:
         return seeds_split(max_per_type, SPLIT_SEED_BASE[split], split=split)
 
 
-def collect(cfg: FastTrainConfig, round_idx: int, driver: FastSlowAdapter | None) -> dict[str, np.ndarray]:
+def collect(cfg: FastTrainConfig, round_idx: int, driver: FastSlowAdapter | None,
+            query_every: int | None = None) -> dict[str, np.ndarray]:
     """One round over the training scenes (cached on disk per generator version and settings)."""
     bench = NuplanLikeBenchmark(max_per_type=cfg.max_per_type)
     scenes = split_scenes(cfg.split, cfg.max_per_type)
     slow = DeliberativePlanner(budget=cfg.slow_budget)
     key = json.dumps({"split": cfg.split, "n": cfg.max_per_type, "stride": cfg.stride, "budget": cfg.slow_budget,
-                      "round": round_idx, "seed": cfg.seed, "target": "route_frame_v1", "scenes": [s.scene_id for s in scenes]}, sort_keys=True)
+                      "round": round_idx, "seed": cfg.seed, "target": "route_frame_v1", "scenes": [s.scene_id for s in scenes],
+                      **({"query_every": query_every} if query_every else {})}, sort_keys=True)
+    # an unguided driver never uses its guidance path, so those weights do not key its data
     driver_tag = "" if driver is None else hashlib.sha256(
         b"".join(p.detach().numpy().tobytes() for n, p in driver.model.named_parameters()
-                 if not n.startswith("guided_"))).hexdigest()[:10]
+                 if query_every or not n.startswith("guided_"))).hexdigest()[:10]
     tag = f"r{round_idx}_{hashlib.sha256(key.encode()).hexdigest()[:12]}{'_' + driver_tag if driver_tag else ''}"
     path = _dataset_path(tag)
     if path.is_file():
@@ -179,7 +198,7 @@ def collect(cfg: FastTrainConfig, round_idx: int, driver: FastSlowAdapter | None
     parts = []
     t0 = time.time()
     for i, sc in enumerate(scenes):
-        d = collect_scene(bench, sc, cfg.stride, slow, driver)
+        d = collect_scene(bench, sc, cfg.stride, slow, driver, query_every)
         d["episode"] = np.full(len(d["frame"]), i + 1000 * round_idx, np.int32)
         parts.append(d)
         log.info("fast_train: round %d scene %d/%d %s (%.0f s)", round_idx, i + 1, len(scenes), sc.scene_id,
@@ -202,10 +221,14 @@ def wta_loss(traj: torch.Tensor, logits: torch.Tensor, target: torch.Tensor) -> 
 
 def _guidance_batch(data, idx, rng, p_fresh, p_stale, max_stale_samples, p_first=0.0):
     """Per sample: the fresh latent (``p_fresh``), a stale one 1 .. ``max_stale_samples`` labels back in the same
-    episode (``p_stale``), the episode's first latent (``p_first``: what First-then-Cache replays) or null."""
+    episode (``p_stale``), the episode's first latent (``p_first``: what First-then-Cache replays) or null.
+
+    Returns (latents [B, G], null mask [B], ages [B] frames since each latent's query)."""
     lat = data["latent"]
     ep = data["episode"]
+    frame = data["frame"]
     g = lat[idx].copy()
+    src = np.array(idx)
     u = rng.random(len(idx))
     stale = (u >= p_fresh) & (u < p_fresh + p_stale)
     for j in np.flatnonzero(stale):
@@ -214,14 +237,16 @@ def _guidance_batch(data, idx, rng, p_fresh, p_stale, max_stale_samples, p_first
         while ep[k] != ep[idx[j]]:
             k += 1
         g[j] = lat[k]
+        src[j] = k
     first = (u >= p_fresh + p_stale) & (u < p_fresh + p_stale + p_first)
     for j in np.flatnonzero(first):
         k = idx[j]
         while k > 0 and ep[k - 1] == ep[idx[j]]:
             k -= 1
         g[j] = lat[k]
+        src[j] = k
     null = u >= p_fresh + p_stale + p_first
-    return g, null
+    return g, null, (frame[idx] - frame[src]).astype(np.float32)
 
 
 def _is_injection(name: str) -> bool:
@@ -254,11 +279,11 @@ def train_stage(model: FastPlanner, data: dict, cfg: FastTrainConfig, *, guided:
             idx = perm[b * cfg.batch_size:(b + 1) * cfg.batch_size]
             f = {k: v[idx] for k, v in feats.items()}
             if guided:
-                g, null = _guidance_batch(data, idx, rng, cfg.p_fresh, cfg.p_stale, max_stale, cfg.p_first)
+                g, null, age = _guidance_batch(data, idx, rng, cfg.p_fresh, cfg.p_stale, max_stale, cfg.p_first)
                 g = torch.as_tensor(g)
                 null_t = torch.as_tensor(null)
                 tokens, mask = model.encoder(f)
-                traj_g, logit_g = model.decode(tokens, mask, g)
+                traj_g, logit_g = model.decode(tokens, mask, g, torch.as_tensor(age))
                 traj_n, logit_n = model.decode(tokens, mask, None)
                 extra = traj_g.shape[1] - traj_n.shape[1]
                 if extra:  # the guided mode does not exist without guidance: never the winner, probability 0
@@ -292,20 +317,22 @@ def train_stage(model: FastPlanner, data: dict, cfg: FastTrainConfig, *, guided:
     return losses
 
 
-def first_latents(data: dict) -> np.ndarray:
-    """Per sample the first latent of its episode (what First-then-Cache would still hold)."""
+def first_latents(data: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Per sample the first latent of its episode (what First-then-Cache would still hold) and its age [frames]."""
     ep = data["episode"]
     start = np.r_[0, np.flatnonzero(np.diff(ep) != 0) + 1]
     owner = np.searchsorted(start, np.arange(len(ep)), side="right") - 1
-    return data["latent"][start[owner]]
+    return data["latent"][start[owner]], (data["frame"] - data["frame"][start[owner]]).astype(np.float32)
 
 
-def offline_ade(model: FastPlanner, data: dict, guided: bool, latent: np.ndarray | None = None) -> float:
-    """Mean (along-route, lateral) displacement [m] of the top-scored mode to the expert plan (8 s)."""
+def offline_ade(model: FastPlanner, data: dict, guided: bool, latent: np.ndarray | None = None,
+                age: np.ndarray | None = None) -> float:
+    """Mean (along-route, lateral) displacement [m] of the top-scored mode to the expert plan (8 s); ``latent``
+    (default: the fresh ones) with its ``age`` [frames] (default 0)."""
     with torch.no_grad():
         f = to_torch({k: data[k] for k in fx.FEATURE_KEYS})
         g = torch.as_tensor(data["latent"] if latent is None else latent) if guided else None
-        traj, logits = model(f, g)
+        traj, logits = model(f, g, None if age is None else torch.as_tensor(age))
         best = traj[torch.arange(len(traj)), logits.argmax(1)]
         err = ((best[..., :2] - torch.as_tensor(data["target"])[..., :2]) * torch.tensor(OUT_SCALE)).norm(dim=-1).mean()
     return float(err)
@@ -325,6 +352,20 @@ def _round_model(stem_i: Path, r: int, like: FastPlanner) -> FastPlanner:
     m = FastPlanner(like.cfg)
     load_checkpoint(f"{stem_i}_before_r{r}", m, model_meta(like.cfg))
     return m.eval()
+
+
+def with_age_input(model: FastPlanner) -> FastPlanner:
+    """The same planner with ``age_input``: every weight copied, the adapter's new age column zero (so at the start
+    of stage (iii) it reads a latent exactly as before). Stage (i) never uses the guidance path, so its weights and
+    cache do not depend on the age input."""
+    from dataclasses import replace
+
+    aged = FastPlanner(replace(model.cfg, age_input=True))
+    state = model.state_dict()
+    w = state["guidance_adapter.0.weight"]
+    state["guidance_adapter.0.weight"] = torch.cat([w, torch.zeros(w.shape[0], 1)], 1)
+    aged.load_state_dict(state)
+    return aged
 
 
 def train(cfg: FastTrainConfig) -> Path:
@@ -362,10 +403,18 @@ def train(cfg: FastTrainConfig) -> Path:
             history[f"stage_i_r{r}"] = train_stage(model, data, cfg, guided=False, epochs=max(5, cfg.epochs_i // 2))
         save_fast_planner(stem_i, model, {"stage_i_key": key_i, "stage_i_history": {k: v[-1] for k, v in
                                                                                     history.items()}})
+    if cfg.age_input:
+        model = with_age_input(model)
     history["stage_iii"] = train_stage(model, data, cfg, guided=True, epochs=cfg.epochs_iii)
+    if cfg.guided_dagger_every:
+        driver = FastSlowAdapter(model=copy.deepcopy(model).eval(), slow_budget=cfg.slow_budget)
+        for j, k in enumerate(cfg.guided_dagger_every):
+            new = collect(cfg, 100 + j, driver, query_every=int(k))
+            data = {key: np.concatenate([data[key], new[key]]) for key in data}
+        history["stage_iii_dagger"] = train_stage(model, data, cfg, guided=True, epochs=max(5, cfg.epochs_iii // 2))
     stats = {"samples": int(len(data["target"])), "ade_null_m": offline_ade(model, data, False),
              "ade_guided_m": offline_ade(model, data, True), "ade_slow_plan_m": anchor_ade(data),
-             "ade_first_latent_m": offline_ade(model, data, True, first_latents(data)),
+             "ade_first_latent_m": offline_ade(model, data, True, *first_latents(data)),
              "train_s": round(time.time() - t0, 1)}
     log.info("fast_train: %s", stats)
     path = save_fast_planner(cfg.out, model, {"generator_version": GENERATOR_VERSION, "train_config": asdict(cfg),

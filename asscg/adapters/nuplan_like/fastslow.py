@@ -141,16 +141,20 @@ class FastSlowAdapter:
         self._uncertainty = 0.0
         self._difficulty = 0.0
         self.last_decision = None
+        self._issued: dict[bytes, int] = {}  # latent bytes -> frame of its query (for the age input)
 
     # -- contract ------------------------------------------------------------------------------------------------
     def reset(self, scenario: Scenario) -> None:
         self._uncertainty = 0.0
         self._difficulty = 0.0
         self.last_decision = None
+        self._issued = {}
 
     def fork(self) -> "FastSlowAdapter":
         """A copy with its own per-episode state, sharing the (read-only) networks."""
-        return copy.copy(self)
+        twin = copy.copy(self)
+        twin._issued = dict(self._issued)
+        return twin
 
     @torch.no_grad()
     def encode(self, observation: Observation) -> SceneTokens:
@@ -168,7 +172,17 @@ class FastSlowAdapter:
     def query_slow(self, observation: Observation, tokens: SceneTokens) -> Guidance:
         z, intent, compute_s, dec = self._timer(observation)
         self.last_decision = dec
+        # the guidance's age is counted from the frame it was queried at (as the core buffer counts it)
+        self._issued[np.asarray(z, np.float32).tobytes()] = int(observation.frame)
         return Guidance(z, intent, compute_s, source=self.name)
+
+    def guidance_age(self, observation: Observation, guidance: np.ndarray | None) -> int:
+        """Frames since ``guidance`` was queried by this adapter in this episode; 0 for a latent it did not
+        produce (e.g. one handed in by a test or another planner)."""
+        if guidance is None:
+            return 0
+        issued = self._issued.get(np.asarray(guidance, np.float32).tobytes())
+        return 0 if issued is None else max(0, int(observation.frame) - issued)
 
     def check_guidance(self, guidance: np.ndarray | None) -> np.ndarray | None:
         if guidance is None:
@@ -182,16 +196,19 @@ class FastSlowAdapter:
         return g.astype(np.float32)
 
     @torch.no_grad()
-    def plan_modes(self, tokens: SceneTokens, guidance: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """All modes: ([M, 16, 3] output-frame steps (see ``OUT_SCALE``), [M] probabilities)."""
+    def plan_modes(self, tokens: SceneTokens, guidance: np.ndarray | None, age: int = 0
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """All modes: ([M, 16, 3] output-frame steps (see ``OUT_SCALE``), [M] probabilities); ``age`` [frames]
+        of the guidance (read by planners trained with ``age_input``)."""
         g = self.check_guidance(guidance)
         tk = torch.as_tensor(tokens.tokens)[None]
         mk = torch.as_tensor(tokens.mask)[None]
-        traj, logits = self.model.decode(tk, mk, None if g is None else torch.as_tensor(g)[None])
+        traj, logits = self.model.decode(tk, mk, None if g is None else torch.as_tensor(g)[None],
+                                         torch.tensor([float(age)]))
         return traj[0].numpy(), torch.softmax(logits[0], -1).numpy()
 
     def plan_fast(self, observation: Observation, tokens: SceneTokens, guidance: np.ndarray | None) -> Trajectory:
-        traj, probs = self.plan_modes(tokens, guidance)
+        traj, probs = self.plan_modes(tokens, guidance, self.guidance_age(observation, guidance))
         ent = -(probs * np.log(np.maximum(probs, 1e-9))).sum() / np.log(len(probs))
         self._uncertainty = float(np.clip(ent, 0.0, 1.0))
         return route_frame_trajectory(observation, traj[int(np.argmax(probs))])

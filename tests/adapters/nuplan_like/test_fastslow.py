@@ -250,12 +250,78 @@ def test_stage_iii_guidance_mix_and_first_latents():
 
     ep = np.repeat([0, 1, 2], 10).astype(np.int32)
     lat = np.arange(30, dtype=np.float32)[:, None].repeat(GUIDANCE_DIM, 1)
-    data = {"latent": lat, "episode": ep}
-    assert np.array_equal(first_latents(data)[:, 0], np.repeat([0, 10, 20], 10))
+    frame = np.tile(np.arange(10) * 3, 3).astype(np.int32)  # labels every 3 frames
+    data = {"latent": lat, "episode": ep, "frame": frame}
+    first, first_age = first_latents(data)
+    assert np.array_equal(first[:, 0], np.repeat([0, 10, 20], 10)) and np.array_equal(first_age, frame)
     rng = np.random.default_rng(0)
     idx = np.arange(30).repeat(20)
-    g, null = _guidance_batch(data, idx, rng, 0.3, 0.3, 4, p_first=0.2)
+    g, null, age = _guidance_batch(data, idx, rng, 0.3, 0.3, 4, p_first=0.2)
     src = g[:, 0].astype(int)
     assert np.all(ep[src] == ep[idx])  # never another episode's latent
     assert np.all((src <= idx) & (src >= idx - 4) | (src == ep[idx] * 10))  # fresh, recent or the first
     assert 0.1 < null.mean() < 0.3 and np.any(src == ep[idx] * 10)
+    assert np.array_equal(age, frame[idx] - frame[src])  # the true age of whichever latent was drawn [frames]
+
+
+def test_age_input_starts_as_the_age_blind_planner_and_the_adapter_counts_ages(obs):
+    from asscg.adapters.nuplan_like.fast_train import with_age_input
+    from asscg.core.protocols import Scenario
+
+    torch.manual_seed(0)
+    blind = FastPlanner(FastPlannerConfig()).eval()
+    aged = with_age_input(blind).eval()
+    assert aged.cfg.age_input and not blind.cfg.age_input
+    f = batch_one(fx.featurize(obs))
+    z = torch.randn(1, GUIDANCE_DIM)
+    with torch.no_grad():
+        ref = blind(f, z)
+        for a in (0.0, 40.0, 149.0):  # the new age column starts at zero: same output at any age
+            out = aged(f, z, torch.tensor([a]))
+            assert torch.allclose(out[0], ref[0], atol=1e-6) and torch.allclose(out[1], ref[1], atol=1e-6)
+        aged.guidance_adapter[0].weight.data[:, -1] = 1.0  # once trained, the age changes the plan
+        assert not torch.allclose(aged(f, z, torch.tensor([0.0]))[1], aged(f, z, torch.tensor([100.0]))[1])  # scores
+    ad = FastSlowAdapter(model=aged, slow_budget=1)
+    ad.reset(Scenario("x/0", "x", 0))
+    g = ad.query_slow(obs, ad.encode(obs)).latent
+    later = dataclasses.replace(obs, frame=obs.frame + 25)
+    assert ad.guidance_age(later, g) == 25 and ad.guidance_age(later, None) == 0
+    assert ad.guidance_age(later, np.ones(GUIDANCE_DIM, np.float32)) == 0  # not its own latent: fresh
+    twin = ad.fork()
+    ad.reset(Scenario("x/0", "x", 0))
+    assert twin.guidance_age(later, g) == 25 and ad.guidance_age(later, g) == 0  # forks keep their own record
+    ad.plan_fast(later, ad.encode(later), g)
+
+
+def test_age_input_checkpoint_round_trip_and_old_weights_still_load(tmp_path, obs):
+    from asscg.adapters.nuplan_like.fast_train import with_age_input
+
+    assert "age_input" not in FastPlannerConfig().to_dict()  # weights saved before the field keep loading
+    aged = with_age_input(FastPlanner(FastPlannerConfig()))
+    save_fast_planner(tmp_path / "aged", aged)
+    back, meta = load_fast_planner(tmp_path / "aged")
+    assert back.cfg.age_input and meta["planner_config"]["age_input"] is True
+    with pytest.raises(CheckpointMismatch):  # an age-blind model refuses the age-input weights
+        from asscg.core.checkpoint import load_checkpoint
+        from asscg.adapters.nuplan_like.fastslow import model_meta
+        blind = FastPlanner(FastPlannerConfig())
+        load_checkpoint(tmp_path / "aged", blind, model_meta(blind.cfg))
+
+
+def test_guided_aggregation_drives_with_cached_guidance_of_the_right_age():
+    """Stage-(iii) aggregation: the guided planner drives, querying every K frames; ages count up between queries."""
+    from asscg.adapters.nuplan_like.benchmark import NuplanLikeBenchmark
+    from asscg.adapters.nuplan_like.fast_train import collect_scene, with_age_input
+    from asscg.core.protocols import Scenario
+
+    torch.manual_seed(0)
+    driver = FastSlowAdapter(model=with_age_input(FastPlanner(FastPlannerConfig())).eval(), slow_budget=1)
+    seen = []
+    plan_modes = driver.plan_modes
+    driver.plan_modes = lambda tokens, g, age=0: (seen.append((g is None, int(age))), plan_modes(tokens, g, age))[1]
+    bench = NuplanLikeBenchmark(use_cache=False)
+    d = collect_scene(bench, Scenario("following_lane_with_lead/0", "following_lane_with_lead", 0), 5,
+                      DeliberativePlanner(budget=1), driver, query_every=50)
+    ages = [a for _, a in seen]
+    assert not any(none for none, _ in seen) and ages[:3] == [0, 1, 2] and ages[50] == 0 and max(ages) == 49
+    assert np.all(d["frame"] % 5 == 0) and d["latent"].shape[1] == GUIDANCE_DIM and len(d["target"]) == len(d["frame"])
