@@ -19,6 +19,9 @@
   is not enough and overrules it where the plan is stale or wrong.
 * ``age_input``: the guidance adapter also reads the latent's age (frames since its query, log-scaled to [0, 1]
   at ``AGE_SCALE_FRAMES``), so a cached plan is discounted by how old it is rather than guessed from the scene.
+* ``age_gate`` (with ``age_input``): a learned trust ``w(age) = sigmoid(a - softplus(b) * age_feature)`` scales
+  every injection path and adds ``log w`` to the guided mode's score, so guidance that has gone stale can be
+  faded out to exactly the unguided planner (w -> 0) instead of being cancelled by learned biases.
 """
 
 from __future__ import annotations
@@ -56,13 +59,14 @@ class FastPlannerConfig:
     ff_mult: int = 2
     guided_mode: bool = True
     age_input: bool = False
+    age_gate: bool = False
 
     def to_dict(self) -> dict:
         # fields added after weights were published are left out at their defaults, so those weights still load
         return {k: v for k, v in asdict(self).items() if not (k in _ADDED_LATER and v == _ADDED_LATER[k])}
 
 
-_ADDED_LATER = {"age_input": False}
+_ADDED_LATER = {"age_input": False, "age_gate": False}
 
 
 def _mlp(i: int, d: int) -> nn.Sequential:
@@ -105,7 +109,7 @@ class InjectedAttention(nn.Module):
         self.wq, self.wk, self.wv = nn.Linear(d, d), nn.Linear(d, d), nn.Linear(d, d)
         self.gate = nn.Parameter(torch.zeros(1, n_heads, 1, 1))
 
-    def forward(self, q, kv, kv_mask=None, h=None):
+    def forward(self, q, kv, kv_mask=None, h=None, trust=None):
         out, _ = self.attn(q, kv, kv, key_padding_mask=None if kv_mask is None else ~kv_mask, need_weights=False)
         if h is None:  # the null guidance vector disables the path
             return out
@@ -115,6 +119,8 @@ class InjectedAttention(nn.Module):
         kk = self.wk(h).view(b, -1, nh, dh).transpose(1, 2)
         vv = self.wv(h).view(b, -1, nh, dh).transpose(1, 2)
         inj = torch.tanh(self.gate) * F.scaled_dot_product_attention(qq, kk, vv)
+        if trust is not None:  # [B]: the age gate's trust in this guidance
+            inj = inj * trust[:, None, None, None]
         return out + inj.transpose(1, 2).reshape(b, m, d)
 
 
@@ -126,10 +132,10 @@ class DecoderBlock(nn.Module):
         self.cross_attn = InjectedAttention(d, n_heads)
         self.ff = nn.Sequential(nn.Linear(d, ff_mult * d), nn.ReLU(), nn.Linear(ff_mult * d, d))
 
-    def forward(self, x, tokens, mask, h, self_mask=None):
+    def forward(self, x, tokens, mask, h, self_mask=None, trust=None):
         y = self.n1(x)
-        x = x + self.self_attn(y, y, self_mask, h)
-        x = x + self.cross_attn(self.n2(x), tokens, mask, h)
+        x = x + self.self_attn(y, y, self_mask, h, trust)
+        x = x + self.cross_attn(self.n2(x), tokens, mask, h, trust)
         return x + self.ff(self.n3(x))
 
 
@@ -153,6 +159,15 @@ class FastPlanner(nn.Module):
             self.guided_res_head = nn.Sequential(nn.Linear(d, 2 * d), nn.ReLU(), nn.Linear(2 * d, N_STEPS * 3))
             nn.init.zeros_(self.guided_res_head[2].weight)
             nn.init.zeros_(self.guided_res_head[2].bias)
+        if cfg.age_gate:  # starts trusting guidance of any age (w ~ 0.98), learns how fast to fade it
+            self.age_gate = nn.Parameter(torch.tensor([4.0, -4.0]))  # (a, b_raw): w = sigmoid(a - softplus(b) f)
+
+    def trust(self, age: torch.Tensor | None, b: int) -> torch.Tensor | None:
+        """[B] trust in the guidance at ``age`` [frames] (None without ``age_gate``)."""
+        if not self.cfg.age_gate:
+            return None
+        f = age_feature(torch.zeros(b) if age is None else age)[:, 0]
+        return torch.sigmoid(self.age_gate[0] - F.softplus(self.age_gate[1]) * f)
 
     def guidance_tokens(self, guidance: torch.Tensor | None, age: torch.Tensor | None = None) -> torch.Tensor | None:
         """Guidance latent [B, G] (+ its age [B] frames when ``age_input``; None = fresh) -> tokens [B, T, D]."""
@@ -170,6 +185,7 @@ class FastPlanner(nn.Module):
         b = tokens.shape[0]
         m = self.cfg.n_modes
         h = self.guidance_tokens(guidance, age)
+        trust = None if h is None else self.trust(age, b)
         x = self.mode_emb[None].expand(b, -1, -1) + tokens[:, :1]
         guided = h is not None and self.cfg.guided_mode
         self_mask = None
@@ -180,13 +196,16 @@ class FastPlanner(nn.Module):
             self_mask = torch.ones(b, m + 1, dtype=torch.bool)
             self_mask[:, m] = False
         for blk in self.blocks:
-            x = blk(x, tokens, mask, h, self_mask)
+            x = blk(x, tokens, mask, h, self_mask, trust)
         x = self.norm(x)
         traj = self.traj_head(x[:, :m]).view(b, m, N_STEPS, 3)
+        logits = self.score_head(x).squeeze(-1)
         if guided:
             res = self.guided_res_head(x[:, m]).view(b, 1, N_STEPS, 3)
             traj = torch.cat([traj, slow_plan_anchor(guidance)[:, None] + res], 1)
-        return traj, self.score_head(x).squeeze(-1)
+            if trust is not None:  # an untrusted guided mode loses its probability
+                logits = torch.cat([logits[:, :m], logits[:, m:] + torch.log(trust.clamp(min=1e-6))[:, None]], 1)
+        return traj, logits
 
     def forward(self, feats: dict[str, torch.Tensor], guidance: torch.Tensor | None = None,
                 age: torch.Tensor | None = None):

@@ -69,7 +69,8 @@ class FastTrainConfig:
         base_lr_mult_iii: learning-rate factor of the pre-trained (non-injection) weights in stage (iii).
         slow_budget: the slow planner's budget used for the labels' latents (match the adapter's default).
         age_input: the planner reads each latent's age (``FastPlannerConfig.age_input``); stage (iii) feeds the
-        true age of every fresh / stale / first latent.
+        true age of every fresh / stale / first latent; age_gate adds the learned trust w(age)
+        (``FastPlannerConfig.age_gate``).
         guided_dagger_every: after stage (iii), one aggregation round per entry: the guided planner drives every
         training scene querying every K frames (150 = First-then-Cache), the expert labels the states it reaches,
         and stage (iii) continues for ``epochs_iii // 2`` epochs on all data. Empty = none.
@@ -95,6 +96,7 @@ class FastTrainConfig:
     null_weight: float = 1.0
     d_model: int = 64
     age_input: bool = False
+    age_gate: bool = False
     guided_dagger_every: tuple[int, ...] = ()
     seed: int = 0
     out: str = str(DEFAULT_WEIGHTS)
@@ -250,7 +252,7 @@ def _guidance_batch(data, idx, rng, p_fresh, p_stale, max_stale_samples, p_first
 
 
 def _is_injection(name: str) -> bool:
-    return name.startswith(("guidance_adapter", "guided_")) or any(f".{k}." in f".{name}" for k in ("wq", "wk", "wv")) \
+    return name.startswith(("guidance_adapter", "guided_", "age_gate")) or any(f".{k}." in f".{name}" for k in ("wq", "wk", "wv")) \
         or name.endswith(".gate")
 
 
@@ -354,16 +356,18 @@ def _round_model(stem_i: Path, r: int, like: FastPlanner) -> FastPlanner:
     return m.eval()
 
 
-def with_age_input(model: FastPlanner) -> FastPlanner:
-    """The same planner with ``age_input``: every weight copied, the adapter's new age column zero (so at the start
-    of stage (iii) it reads a latent exactly as before). Stage (i) never uses the guidance path, so its weights and
-    cache do not depend on the age input."""
+def with_age_input(model: FastPlanner, age_gate: bool = False) -> FastPlanner:
+    """The same planner with ``age_input`` (and ``age_gate``): every weight copied, the adapter's new age column
+    zero (so at the start of stage (iii) it reads a latent exactly as before; the age gate starts near 1). Stage (i)
+    never uses the guidance path, so its weights and cache do not depend on the age input."""
     from dataclasses import replace
 
-    aged = FastPlanner(replace(model.cfg, age_input=True))
+    aged = FastPlanner(replace(model.cfg, age_input=True, age_gate=age_gate))
     state = model.state_dict()
     w = state["guidance_adapter.0.weight"]
     state["guidance_adapter.0.weight"] = torch.cat([w, torch.zeros(w.shape[0], 1)], 1)
+    if age_gate:
+        state["age_gate"] = aged.age_gate.detach().clone()
     aged.load_state_dict(state)
     return aged
 
@@ -404,7 +408,7 @@ def train(cfg: FastTrainConfig) -> Path:
         save_fast_planner(stem_i, model, {"stage_i_key": key_i, "stage_i_history": {k: v[-1] for k, v in
                                                                                     history.items()}})
     if cfg.age_input:
-        model = with_age_input(model)
+        model = with_age_input(model, cfg.age_gate)
     history["stage_iii"] = train_stage(model, data, cfg, guided=True, epochs=cfg.epochs_iii)
     if cfg.guided_dagger_every:
         driver = FastSlowAdapter(model=copy.deepcopy(model).eval(), slow_budget=cfg.slow_budget)

@@ -325,3 +325,27 @@ def test_guided_aggregation_drives_with_cached_guidance_of_the_right_age():
     ages = [a for _, a in seen]
     assert not any(none for none, _ in seen) and ages[:3] == [0, 1, 2] and ages[50] == 0 and max(ages) == 49
     assert np.all(d["frame"] % 5 == 0) and d["latent"].shape[1] == GUIDANCE_DIM and len(d["target"]) == len(d["frame"])
+
+
+def test_age_gate_fades_stale_guidance_to_the_unguided_planner(obs):
+    from asscg.adapters.nuplan_like.fast_train import with_age_input
+
+    torch.manual_seed(0)
+    base = FastPlanner(FastPlannerConfig())
+    for blk in base.blocks:  # open the injection paths, as a trained planner has them
+        blk.self_attn.gate.data.fill_(0.5)
+        blk.cross_attn.gate.data.fill_(0.5)
+    m = with_age_input(base, age_gate=True).eval()
+    f = batch_one(fx.featurize(obs))
+    z = torch.randn(1, GUIDANCE_DIM)
+    with torch.no_grad():
+        assert 0.95 < float(m.trust(torch.tensor([0.0]), 1)) and float(m.trust(torch.tensor([149.0]), 1)) > 0.9
+        null_traj, null_logits = m(f, None)
+        fresh = m(f, z, torch.tensor([0.0]))
+        assert not torch.allclose(fresh[0][:, :6], null_traj, atol=1e-4)  # fresh guidance changes the free modes
+        m.age_gate.data = torch.tensor([0.0, 10.0])  # learned: fade fast with age
+        old = m(f, z, torch.tensor([149.0]))
+        assert float(m.trust(torch.tensor([149.0]), 1)) < 1e-4
+        assert torch.allclose(old[0][:, :6], null_traj, atol=1e-4)  # free modes = the unguided planner
+        probs = torch.softmax(old[1], -1)[0]
+        assert float(probs[6]) < 1e-3  # and the guided mode is (almost) never chosen
