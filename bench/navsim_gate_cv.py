@@ -8,22 +8,17 @@ it at every lambda_slow. Prints held-out PDMS and slow usage per setting; writes
 """
 
 import argparse
-import copy
-import dataclasses
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from asscg.adapters.navsim_like.adapter import NavsimAdapter, NavsimLikeBenchmark
-from asscg.adapters.navsim_like.gate import SceneSample, _arrays, _behaviour, new_gate, rl_config
+from asscg.adapters.navsim_like.gate import SceneSample, _arrays, fit_gate_rl, fit_gate_sl
 from asscg.adapters.navsim_like.run import branch_scores
 from asscg.adapters.navsim_like.store import SceneStore
-from asscg.core.actions import Binary
 from asscg.core.gate_io import GateBatch
 from asscg.core.io import atomic_write_json
-from asscg.core.train.rl import train_rl
-from asscg.core.train.sft import SFTConfig, train_sft
 
 
 def p_slow(model, samples: list[SceneSample]) -> np.ndarray:
@@ -57,19 +52,10 @@ def main() -> None:
         res["fast"].append(scored(test, np.zeros(len(test), bool)))
         res["slow"].append(scored(test, np.ones(len(test), bool)))
         for seed in range(args.seeds):
-            sl = new_gate(train[0].tokens.shape[1], train[0].cues.shape[0], seed)
-            train_sft(sl, [_arrays(s, int(s.slow > s.fast)) for s in train],
-                      SFTConfig(epochs=60, batch_size=32, lr=1e-3, seed=seed), progress=False)
-            sl.eval()
+            sl, _ = fit_gate_sl(train, seed=seed)
             res["sl"].append(scored(test, p_slow(sl, test) > 0.5))
             for lam in lambdas:
-                model = copy.deepcopy(sl)
-                for r in range(args.rounds):
-                    episodes = _behaviour(model, train, 8, seed * 100 + r)
-                    model.train()
-                    train_rl(model, sl, episodes, dataclasses.replace(rl_config(lam), seed=seed * 100 + r),
-                             cost_action=int(Binary.SLOW))
-                    model.eval()
+                model, _ = fit_gate_rl(train, sl, lambda_slow=lam, rounds=args.rounds, seed=seed)
                 res[f"rl_{lam:g}"].append(scored(test, p_slow(model, test) > 0.5))
     summary = {k: {"pdms": float(np.mean([v[0] for v in vals])), "slow_share": float(np.mean([v[1] for v in vals]))}
                for k, vals in res.items()}

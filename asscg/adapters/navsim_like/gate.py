@@ -66,13 +66,19 @@ def new_gate(token_dim: int, cue_dim: int, seed: int = 0) -> GateNetwork:
     return GateNetwork(GATE_CONFIG, token_dim, 1, cue_dim, len(Binary))
 
 
+def fit_gate_sl(samples: list[SceneSample], epochs: int = 60, seed: int = 0, progress: bool = False):
+    """The SL gate: class-balanced CE on the better branch per scene (FAST on ties). -> (model, SFT stats)."""
+    model = new_gate(samples[0].tokens.shape[1], samples[0].cues.shape[0], seed)
+    labels = [_arrays(s, int(s.slow > s.fast)) for s in samples]
+    stats = train_sft(model, labels, SFTConfig(epochs=epochs, batch_size=32, lr=1e-3, seed=seed), progress=progress)
+    return model.eval(), stats
+
+
 def train_gate_sl(samples: list[SceneSample], out: Path, epochs: int = 60, seed: int = 0) -> Path:
     stem = out / "gate_sl"
     if stem.with_suffix(".json").exists():
         return stem
-    model = new_gate(samples[0].tokens.shape[1], samples[0].cues.shape[0], seed)
-    labels = [_arrays(s, int(s.slow > s.fast)) for s in samples]
-    stats = train_sft(model, labels, SFTConfig(epochs=epochs, batch_size=32, lr=1e-3, seed=seed), progress=True)
+    model, stats = fit_gate_sl(samples, epochs, seed, progress=True)
     save_gate(stem, model, "binary", {"row": "gate_sl", "train_stats": {"loss": stats.loss[-1],
                                                                        "accuracy": stats.accuracy[-1]}})
     return stem
@@ -98,18 +104,15 @@ def rl_config(lambda_slow: float, group_scale: str = "global", epochs: int = 8) 
                     batch_episodes=64, lr=3e-4, beta=0.02, group_scale=group_scale)
 
 
-def train_gate_rl(samples: list[SceneSample], out: Path, sl_stem: Path, *, lambda_slow: float, rounds: int = 1,
-                  group: int = 8, epochs: int = 8, seed: int = 0, group_scale: str = "global") -> Path:
-    """GRPO on the binary action from the SL gate (see the module docstring).
+def fit_gate_rl(samples: list[SceneSample], reference: GateNetwork, *, lambda_slow: float, rounds: int = 1,
+                group: int = 8, epochs: int = 8, seed: int = 0, group_scale: str = "global",
+                progress: bool = False) -> tuple[GateNetwork, dict]:
+    """GRPO on the binary action from ``reference`` (the SL gate, also the KL anchor). -> (model, last stats).
 
     ``lambda_slow`` is the cost of one slow call in PDMS/100 units (0.003 = 0.3 PDMS points). ``group_scale``
     "global" divides the centred rewards by one pooled RMS: with per-scene std, a scene whose two branches
     differ by 0.1 PDMS weighs as much as a rescue worth 90.
     """
-    stem = out / "gate_rl"
-    if stem.with_suffix(".json").exists():
-        return stem
-    reference, _ = load_gate(sl_stem)
     model = copy.deepcopy(reference)
     cfg = rl_config(lambda_slow, group_scale, epochs)
     last = {}
@@ -117,10 +120,21 @@ def train_gate_rl(samples: list[SceneSample], out: Path, sl_stem: Path, *, lambd
         episodes = _behaviour(model, samples, group, seed * 100 + r)
         model.train()
         stats = train_rl(model, reference, episodes, dataclasses.replace(cfg, seed=seed * 100 + r),
-                         cost_action=int(Binary.SLOW), progress=True)
+                         cost_action=int(Binary.SLOW), progress=progress)
         model.eval()
         last = stats.last
+    return model, last
+
+
+def train_gate_rl(samples: list[SceneSample], out: Path, sl_stem: Path, *, lambda_slow: float, rounds: int = 1,
+                  group: int = 8, epochs: int = 8, seed: int = 0, group_scale: str = "global") -> Path:
+    """``fit_gate_rl`` from the SL gate saved at ``sl_stem``; saved as ``out/gate_rl`` (skipped if present)."""
+    stem = out / "gate_rl"
+    if stem.with_suffix(".json").exists():
+        return stem
+    reference, _ = load_gate(sl_stem)
+    model, last = fit_gate_rl(samples, reference, lambda_slow=lambda_slow, rounds=rounds, group=group,
+                              epochs=epochs, seed=seed, group_scale=group_scale, progress=True)
     save_gate(stem, model, "binary", {"row": "gate_rl", "lambda_slow": lambda_slow, "rounds": rounds,
-                                      "group_scale": group_scale,
-                                      "train_stats": last})
+                                      "group_scale": group_scale, "train_stats": last})
     return stem
