@@ -61,6 +61,10 @@ class FastPlannerConfig:
     age_input: bool = False
     age_gate: bool = False
 
+    def __post_init__(self):
+        if self.age_gate and not self.age_input:
+            raise ValueError("FastPlannerConfig: age_gate needs age_input (the trust is a function of the age)")
+
     def to_dict(self) -> dict:
         # fields added after weights were published are left out at their defaults, so those weights still load
         return {k: v for k, v in asdict(self).items() if not (k in _ADDED_LATER and v == _ADDED_LATER[k])}

@@ -44,7 +44,7 @@ from asscg.core.protocols import Scenario
 from . import features as fx
 from .benchmark import NuplanLikeBenchmark, cache_root
 from .fast_model import FastPlanner, FastPlannerConfig, to_torch
-from .fastslow import OUT_SCALE, route_frame_trajectory
+from .fastslow import OUT_SCALE
 from asscg.core.checkpoint import load_checkpoint, read_checkpoint_meta
 
 from .fastslow import DEFAULT_WEIGHTS, FastSlowAdapter, model_meta, route_frame_target, save_fast_planner
@@ -121,7 +121,7 @@ def collect_scene(bench: NuplanLikeBenchmark, scenario: Scenario, stride: int, s
         driver.reset(scenario)
     feats, targets, latents, frames = [], [], [], []
     z = None
-    cached, cached_at = None, 0
+    cached = None
     for t in range(bench.n_frames):
         traj = expert.plan(bench.privileged_state())
         if t % stride == 0:
@@ -131,13 +131,11 @@ def collect_scene(bench: NuplanLikeBenchmark, scenario: Scenario, stride: int, s
             latents.append(z)
             frames.append(t)
         plan = traj
-        if driver is not None and query_every:
-            if t % query_every == 0:
-                cached, cached_at = encode_decision(slow.plan(obs), obs), t
-            modes, probs = driver.plan_modes(driver.encode(obs), cached, t - cached_at)
-            plan = route_frame_trajectory(obs, modes[int(np.argmax(probs))])
-        elif driver is not None:  # the stage-(i) planner drives alone (its guidance path is not trained yet)
-            plan = driver.plan_fast(obs, driver.encode(obs), None)
+        if driver is not None:  # alone in stage (i) (its guidance path is not trained yet), else guided
+            tokens = driver.encode(obs)
+            if query_every and t % query_every == 0:
+                cached = driver.query_slow(obs, tokens).latent  # the adapter records its query frame (age)
+            plan = driver.plan_fast(obs, tokens, cached if query_every else None)
         out = bench.step(plan)
         obs = out.observation
         if out.done:

@@ -208,7 +208,8 @@ class FastSlowAdapter:
         return traj[0].numpy(), torch.softmax(logits[0], -1).numpy()
 
     def plan_fast(self, observation: Observation, tokens: SceneTokens, guidance: np.ndarray | None) -> Trajectory:
-        traj, probs = self.plan_modes(tokens, guidance, self.guidance_age(observation, guidance))
+        reads_age = self.model.cfg.age_input  # age-blind weights skip the lookup
+        traj, probs = self.plan_modes(tokens, guidance, self.guidance_age(observation, guidance) if reads_age else 0)
         ent = -(probs * np.log(np.maximum(probs, 1e-9))).sum() / np.log(len(probs))
         self._uncertainty = float(np.clip(ent, 0.0, 1.0))
         return route_frame_trajectory(observation, traj[int(np.argmax(probs))])

@@ -297,6 +297,8 @@ def test_age_input_checkpoint_round_trip_and_old_weights_still_load(tmp_path, ob
     from asscg.adapters.nuplan_like.fast_train import with_age_input
 
     assert "age_input" not in FastPlannerConfig().to_dict()  # weights saved before the field keep loading
+    with pytest.raises(ValueError, match="age_gate needs age_input"):
+        FastPlannerConfig(age_gate=True)
     aged = with_age_input(FastPlanner(FastPlannerConfig()))
     save_fast_planner(tmp_path / "aged", aged)
     back, meta = load_fast_planner(tmp_path / "aged")
