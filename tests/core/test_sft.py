@@ -63,6 +63,12 @@ def test_class_weights():
     assert np.dot(w, [10, 70, 20]) / 100 == pytest.approx(1.0)
     np.testing.assert_allclose(class_weights(np.array([0, 5, 5])), [0.0, 1.0, 1.0])
     np.testing.assert_allclose(class_weights(np.array([10, 70, 20]), balance=False), [1, 1, 1])
+    sqrt = class_weights(np.array([10, 40, 0]), power=0.5)  # n^-1/2: [1/sqrt(10), 1/sqrt(40)] -> ratio 2
+    np.testing.assert_allclose(sqrt[0] / sqrt[1], 2.0)
+    assert sqrt[2] == 0 and np.isclose((np.array([10, 40]) * sqrt[:2]).sum() / 50, 1.0)  # weighted mean 1
+    np.testing.assert_allclose(class_weights(np.array([10, 70, 20]), power=0.0), [1, 1, 1])
+    with pytest.raises(ValueError, match="class_balance_power"):
+        SFTConfig(class_balance_power=2.0)
 
 
 def test_smoothed_cross_entropy_masks_and_weights():

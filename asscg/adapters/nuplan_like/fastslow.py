@@ -33,13 +33,14 @@ from asscg.core.protocols import ContractError, GateCues, Guidance, Scenario, Sc
 from . import features as fx
 from .fast_model import N_STEPS, STEP_S, FastPlanner, FastPlannerConfig, batch_one
 from .observation import Observation
-from .slow_planner import GUIDANCE_DIM, DeliberativePlanner, SlowPlannerTimer
+from .slow_planner import GUIDANCE_DIM, DeliberativePlanner, SlowDecision, SlowPlannerTimer, encode_decision
 from .trajectory import Trajectory
 
 ADAPTER_NAME = "nuplan_like_fastslow"
 MODEL_KIND = "nuplan_like_fast_planner"
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[3] / "configs" / "nuplan_like" / "weights" / "fast_planner"
 TRAIN_COMMAND = "python -m asscg.adapters.nuplan_like.fast_train"
+FRAME_S = 0.1  # simulation step [s]
 
 
 def model_meta(cfg: FastPlannerConfig) -> dict[str, Any]:
@@ -120,6 +121,9 @@ class FastSlowAdapter:
         slow_budget: the slow planner's search budget (see ``DeliberativePlanner``).
         slow: a ready slow planner (overrides ``slow_budget``), e.g. one with another perception noise.
         model: a ready ``FastPlanner`` (overrides ``weights``).
+        reanchor: present a cached latent re-anchored to the current frame (the decision it encodes, read from
+            the time elapsed since its query and from the ego's position now; see ``encode_decision``) instead of
+            replaying the latent as it was answered. Fresh guidance is unchanged.
     """
 
     name = ADAPTER_NAME
@@ -127,7 +131,8 @@ class FastSlowAdapter:
     cue_dim = 2
 
     def __init__(self, benchmark: Any = None, weights: str | Path | None = DEFAULT_WEIGHTS, slow_budget: int = 2,
-                 slow: DeliberativePlanner | None = None, model: FastPlanner | None = None, seed: int = 0):
+                 slow: DeliberativePlanner | None = None, model: FastPlanner | None = None, seed: int = 0,
+                 reanchor: bool = False):
         if model is None:
             if weights is None:
                 torch.manual_seed(seed)
@@ -141,7 +146,9 @@ class FastSlowAdapter:
         self._uncertainty = 0.0
         self._difficulty = 0.0
         self.last_decision = None
-        self._issued: dict[bytes, int] = {}  # latent bytes -> frame of its query (for the age input)
+        self.reanchor = bool(reanchor)
+        # latent bytes -> (frame of its query, the decision it encodes): for the age input and re-anchoring
+        self._issued: dict[bytes, tuple[int, SlowDecision]] = {}
 
     # -- contract ------------------------------------------------------------------------------------------------
     def reset(self, scenario: Scenario) -> None:
@@ -173,7 +180,7 @@ class FastSlowAdapter:
         z, intent, compute_s, dec = self._timer(observation)
         self.last_decision = dec
         # the guidance's age is counted from the frame it was queried at (as the core buffer counts it)
-        self._issued[np.asarray(z, np.float32).tobytes()] = int(observation.frame)
+        self._issued[np.asarray(z, np.float32).tobytes()] = (int(observation.frame), dec)
         return Guidance(z, intent, compute_s, source=self.name)
 
     def guidance_age(self, observation: Observation, guidance: np.ndarray | None) -> int:
@@ -182,7 +189,7 @@ class FastSlowAdapter:
         if guidance is None:
             return 0
         issued = self._issued.get(np.asarray(guidance, np.float32).tobytes())
-        return 0 if issued is None else max(0, int(observation.frame) - issued)
+        return 0 if issued is None else max(0, int(observation.frame) - issued[0])
 
     def check_guidance(self, guidance: np.ndarray | None) -> np.ndarray | None:
         if guidance is None:
@@ -208,8 +215,11 @@ class FastSlowAdapter:
         return traj[0].numpy(), torch.softmax(logits[0], -1).numpy()
 
     def plan_fast(self, observation: Observation, tokens: SceneTokens, guidance: np.ndarray | None) -> Trajectory:
-        reads_age = self.model.cfg.age_input  # age-blind weights skip the lookup
-        traj, probs = self.plan_modes(tokens, guidance, self.guidance_age(observation, guidance) if reads_age else 0)
+        age = self.guidance_age(observation, guidance) if (self.model.cfg.age_input or self.reanchor) else 0
+        if self.reanchor and age > 0:
+            guidance = encode_decision(self._issued[np.asarray(guidance, np.float32).tobytes()][1], observation,
+                                       elapsed_s=age * FRAME_S)
+        traj, probs = self.plan_modes(tokens, guidance, age if self.model.cfg.age_input else 0)
         ent = -(probs * np.log(np.maximum(probs, 1e-9))).sum() / np.log(len(probs))
         self._uncertainty = float(np.clip(ent, 0.0, 1.0))
         return route_frame_trajectory(observation, traj[int(np.argmax(probs))])

@@ -273,19 +273,27 @@ class DeliberativePlanner:
         return best[:12] + (float(best_val),)
 
 
-def encode_decision(dec: SlowDecision, obs: Observation) -> np.ndarray:
-    """The fixed-size guidance latent [GUIDANCE_DIM] of a decision (see the module docstring for the layout)."""
+def encode_decision(dec: SlowDecision, obs: Observation, elapsed_s: float = 0.0) -> np.ndarray:
+    """The fixed-size guidance latent [GUIDANCE_DIM] of a decision (see the module docstring for the layout).
+
+    ``elapsed_s`` [s] > 0 re-anchors a decision taken that long ago to ``obs`` (the clock and the ego of now): the
+    planned speed and path are read from ``elapsed_s`` on (held at their 8 s values past the plan's end) and the
+    stop distance is counted from the ego's current position on the planned path. At 0 it is the latent the slow
+    planner answered with."""
     z = np.zeros(GUIDANCE_DIM, np.float32)
     z[LANES.index(dec.lane)] = 1.0
     z[4] = dec.speed_factor
     z[5] = float(dec.yields)
     z[6] = dec.value
     if dec.stop_s is not None:
-        z[7] = min(dec.stop_s, 80.0) / 40.0
+        stop = dec.stop_s
+        if elapsed_s > 0:
+            stop -= float(dec.path.project_points(np.asarray(obs.ego.rear_xy, np.float64)[None])[0][0])
+        z[7] = float(np.clip(stop, 0.0, 80.0)) / 40.0
         z[8] = 1.0
-    t_v = np.arange(1, 17) * 0.5
+    t_v = np.arange(1, 17) * 0.5 + elapsed_s
     z[9:25] = np.interp(t_v, TIMES2, dec.v) / 10.0
-    xy, _ = dec.path.at(np.interp(np.arange(1, 8) * 1.0, TIMES2, dec.s))
+    xy, _ = dec.path.at(np.interp(np.arange(1, 8) * 1.0 + elapsed_s, TIMES2, dec.s))
     lat = [project(obs.route_xy, obs.route_s, p)[1] for p in xy]
     z[25:32] = np.asarray(lat) / 3.5
     return z

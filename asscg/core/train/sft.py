@@ -36,6 +36,9 @@ class SFTConfig:
         epochs: passes over the labelled episodes.
         batch_size: episodes per optimiser step.
         class_balance: weight each class by its inverse label frequency (avoids a CACHE-only gate).
+        class_balance_power: p in [0, 1] of the weights ``n_c^-p`` (1: inverse frequency; 0.5: inverse square
+            root, which keeps a class that only a few scenes label -- e.g. DROP from two Never-best scenes of 48 --
+            from outweighing the frequent ones tenfold; 0: unweighted).
         seed: seeds torch (inside a forked RNG) and the shuffling.
     """
 
@@ -47,6 +50,7 @@ class SFTConfig:
     epochs: int = 20
     batch_size: int = 16
     class_balance: bool = True
+    class_balance_power: float = 1.0
     seed: int = 0
 
     def __post_init__(self):
@@ -58,6 +62,8 @@ class SFTConfig:
             "grad_clip": self.grad_clip > 0,
             "epochs": isinstance(self.epochs, int) and self.epochs >= 1,
             "batch_size": isinstance(self.batch_size, int) and self.batch_size >= 1,
+            "class_balance_power": isinstance(self.class_balance_power, (int, float))
+            and 0 <= self.class_balance_power <= 1,
         }
         for name, ok in checks.items():
             if not ok:
@@ -111,8 +117,9 @@ def label_mask(ep: EpisodeArrays) -> np.ndarray:
     return m
 
 
-def class_weights(counts: np.ndarray, balance: bool = True) -> np.ndarray:
-    """Inverse-frequency weights ``N / (K n_c)`` over the K present classes (0 for absent ones).
+def class_weights(counts: np.ndarray, balance: bool = True, power: float = 1.0) -> np.ndarray:
+    """Inverse-frequency weights ``n_c^-power`` over the present classes (0 for absent ones); ``power=1`` gives
+    ``N / (K n_c)`` for K present classes.
 
     Normalised so that the label-frequency weighted mean is 1; with ``balance=False`` all ones.
     """
@@ -121,8 +128,8 @@ def class_weights(counts: np.ndarray, balance: bool = True) -> np.ndarray:
         return np.ones_like(counts)
     present = counts > 0
     w = np.zeros_like(counts)
-    w[present] = counts.sum() / (present.sum() * counts[present])
-    return w
+    w[present] = counts[present] ** -float(power)
+    return w * counts.sum() / (counts * w).sum()
 
 
 def smoothed_cross_entropy(logits: torch.Tensor, labels: torch.Tensor, weights: torch.Tensor, mask: torch.Tensor,
@@ -212,7 +219,7 @@ def train_sft(model: nn.Module, episodes: Sequence[EpisodeArrays], cfg: SFTConfi
         counts = np.bincount(np.concatenate([lab[mk] for lab, mk in zip(labels, masks)]), minlength=n_actions)
         if counts.shape[0] > n_actions:
             raise ValueError(f"labels reach action {counts.shape[0] - 1} but the model has {n_actions} actions")
-        w = class_weights(counts, cfg.class_balance)
+        w = class_weights(counts, cfg.class_balance, cfg.class_balance_power)
         stats.class_counts, stats.class_weights = counts.tolist(), w.tolist()
         weights_t = torch.as_tensor(w, dtype=torch.float32, device=device)
         epochs = range(cfg.epochs)

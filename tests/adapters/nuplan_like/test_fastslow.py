@@ -351,3 +351,34 @@ def test_age_gate_fades_stale_guidance_to_the_unguided_planner(obs):
         assert torch.allclose(old[0][:, :6], null_traj, atol=1e-4)  # free modes = the unguided planner
         probs = torch.softmax(old[1], -1)[0]
         assert float(probs[6]) < 1e-3  # and the guided mode is (almost) never chosen
+
+
+def test_reanchored_guidance_reads_the_cached_decision_from_now(obs):
+    """Re-anchoring: fresh guidance is the answered latent; cached guidance is the same decision read from the time
+    elapsed since its query (speeds shift by the elapsed time and hold at the plan's end), and the adapter hands
+    exactly that to the decoder. Without the option the cached latent is replayed as answered."""
+    from asscg.adapters.nuplan_like.slow_planner import encode_decision
+    from asscg.core.protocols import Scenario
+
+    ad = FastSlowAdapter(weights=None, slow_budget=1, reanchor=True)
+    ad.reset(Scenario("x/0", "x", 0))
+    g = ad.query_slow(obs, ad.encode(obs)).latent
+    dec = ad.last_decision
+    np.testing.assert_array_equal(encode_decision(dec, obs), g)
+    shifted = encode_decision(dec, obs, elapsed_s=1.0)
+    np.testing.assert_allclose(shifted[9:23], g[11:25], atol=1e-6)  # v at 0.5 s steps, two steps on
+    past_end = encode_decision(dec, obs, elapsed_s=30.0)
+    np.testing.assert_allclose(past_end[9:25], np.float32(dec.v[-1] / 10.0), atol=1e-6)  # held at the 8 s value
+    np.testing.assert_array_equal(past_end[:7], g[:7])  # the manoeuvre itself does not change
+
+    seen = []
+    real = ad.plan_modes
+    ad.plan_modes = lambda tokens, guidance, age=0: (seen.append(np.array(guidance)), real(tokens, guidance, age))[1]
+    later = dataclasses.replace(obs, frame=obs.frame + 10)
+    ad.plan_fast(obs, ad.encode(obs), g)
+    ad.plan_fast(later, ad.encode(later), g)
+    np.testing.assert_array_equal(seen[0], g)
+    np.testing.assert_allclose(seen[1], encode_decision(dec, later, elapsed_s=1.0), atol=1e-6)
+    ad.reanchor = False
+    ad.plan_fast(later, ad.encode(later), g)
+    np.testing.assert_array_equal(seen[2], g)
