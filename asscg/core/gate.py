@@ -49,6 +49,14 @@ class GateConfig:
         cue_mlp_dim: encode the first ``cue_mlp_dim`` cue channels (e.g. a flattened trajectory) with a learned
             2-layer MLP to ``cue_mlp_width`` channels before the projection (0 = cues enter raw).
         cue_mlp_width: output width of that MLP.
+        token_match: add a second buffer feature, the best cosine over the valid tokens: ``max_i cos(Proj(LN(x_i)),
+            b_ref)`` (0 for the null vector). The pooled cosine compares the buffer with a mix of all tokens (the
+            pool also has to carry what the policy needs from the other tokens); this one finds the token the
+            guidance is about, so a stale or wrong latent shows even when the pool looks elsewhere. Needs use_buffer.
+        buffer_proj: the map of the pooled feature to guidance_dim before the cosine: "auto" (identity when
+            token_dim == guidance_dim, else learned) or "learned" (always a learned bias-free Linear, initialised
+            to the identity where the sizes match, so it can learn to ignore pooled channels that carry other
+            tokens than the one the buffer latent is comparable to).
     """
 
     backbone: str = "rwkv7"
@@ -63,6 +71,8 @@ class GateConfig:
     backbone_kwargs: dict[str, Any] = field(default_factory=dict)
     cue_mlp_dim: int = 0
     cue_mlp_width: int = 256
+    buffer_proj: str = "auto"
+    token_match: bool = False
 
     def __post_init__(self):
         def bad(name: str, why: str):
@@ -85,6 +95,12 @@ class GateConfig:
             bad("dt_max", "must be a positive finite number")
         if not isinstance(self.backbone_kwargs, Mapping):
             bad("backbone_kwargs", "must be a mapping")
+        if not isinstance(self.token_match, bool):
+            bad("token_match", "must be a bool")
+        if self.token_match and not self.use_buffer:
+            bad("token_match", "needs use_buffer=True")
+        if self.buffer_proj not in ("auto", "learned"):
+            bad("buffer_proj", "must be 'auto' or 'learned'")
         for name, low in (("cue_mlp_dim", 0), ("cue_mlp_width", 1)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
@@ -132,9 +148,13 @@ class GateNetwork(nn.Module):
         self.token_dim, self.guidance_dim, self.cue_dim, self.n_actions = token_dim, guidance_dim, cue_dim, n_actions
         self.pool = AttentionPool(token_dim, cfg.pool_hidden)
         if cfg.use_buffer:
-            self.buffer_proj = (
-                nn.Identity() if token_dim == guidance_dim else nn.Linear(token_dim, guidance_dim, bias=False)
-            )
+            if token_dim == guidance_dim and cfg.buffer_proj == "auto":
+                self.buffer_proj = nn.Identity()
+            else:
+                self.buffer_proj = nn.Linear(token_dim, guidance_dim, bias=False)
+                if token_dim == guidance_dim:
+                    with torch.no_grad():
+                        self.buffer_proj.weight.copy_(torch.eye(token_dim))
         if cfg.cue_mlp_dim > cue_dim:
             raise ValueError(f"GateNetwork: cue_mlp_dim={cfg.cue_mlp_dim} exceeds cue_dim={cue_dim}")
         n_cue = cue_dim
@@ -142,7 +162,7 @@ class GateNetwork(nn.Module):
             w = cfg.cue_mlp_width
             self.cue_mlp = nn.Sequential(nn.Linear(cfg.cue_mlp_dim, w), nn.GELU(), nn.Linear(w, w))
             n_cue = cue_dim - cfg.cue_mlp_dim + w
-        n_in = token_dim + int(cfg.use_buffer) + int(cfg.use_dt) + n_cue
+        n_in = token_dim + int(cfg.use_buffer) + int(cfg.token_match) + int(cfg.use_dt) + n_cue
         self.in_proj = nn.Linear(n_in, cfg.d_model)
         self.dropout = nn.Dropout(cfg.dropout)
         self.backbone: Backbone = build_backbone(
@@ -176,6 +196,8 @@ class GateNetwork(nn.Module):
             # Zero-safe cosine: the null vector (empty buffer, DROP) gives exactly 0, with finite gradients.
             den = (u.norm(dim=-1) * buffer.norm(dim=-1)).clamp_min(1e-8)
             parts.append(((u * buffer).sum(-1) / den).unsqueeze(-1))
+            if self.cfg.token_match:
+                parts.append(self._token_match(tokens, mask, buffer).unsqueeze(-1))
         if self.cfg.use_dt:
             parts.append((torch.log1p(dt.clamp_min(0)) / self._log_dt_max).unsqueeze(-1))
         if self.cfg.cue_mlp_dim:
@@ -184,6 +206,17 @@ class GateNetwork(nn.Module):
         elif self.cue_dim:
             parts.append(cues)
         return torch.cat(parts, -1)
+
+    def _token_match(self, tokens: torch.Tensor, mask: torch.Tensor, buffer: torch.Tensor) -> torch.Tensor:
+        """[*S] best cosine between the buffer and any valid token (after the pool's LayerNorm and Proj); 0 for the
+        null vector or a frame without valid tokens."""
+        mask = mask.bool()
+        # masked tokens are zeroed first (their values, even NaN, must not reach outputs or gradients)
+        u = self.buffer_proj(self.pool.norm(tokens.masked_fill(~mask.unsqueeze(-1), 0.0)))  # [*S, N, G]
+        b = buffer.unsqueeze(-2)
+        cos = (u * b).sum(-1) / (u.norm(dim=-1) * b.norm(dim=-1)).clamp_min(1e-8)
+        best = cos.masked_fill(~mask, -1.0).max(-1).values
+        return torch.where(mask.any(-1) & (buffer.norm(dim=-1) > 0), best, torch.zeros_like(best))
 
     def forward(self, batch: GateBatch) -> tuple[torch.Tensor, torch.Tensor]:
         """Sequence mode over whole episodes: -> (logits [B,T,A], values [B,T]). Padding frames come after the valid

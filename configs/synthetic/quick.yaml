@@ -3,7 +3,9 @@
 benchmark:
   name: synthetic
   options: {n_train: 24, n_val: 8, n_test: 24}
-gate: {backbone: rwkv7, d_model: 32, n_layers: 2, head_size: 16, pool_hidden: 32, dt_max: 100.0}
+# token_match: the gate also sees the best per-token cosine to the buffer (the pooled cosine alone mixes the regime
+# token with the glitch flag and distractors: AUC 0.86 for "the cached latent is still valid", per token 1.00).
+gate: {backbone: rwkv7, d_model: 32, n_layers: 2, head_size: 16, pool_hidden: 32, dt_max: 100.0, token_match: true}
 # Few scenes: a higher learning rate than the paper's 3e-4 so that SFT converges in a few hundred steps.
 sft: {lr: 0.001, epochs: 25, batch_size: 8}
 # gamma = 1: the cumulative-value potential then telescopes exactly to the score (paper: "with gamma ~ 1").

@@ -49,6 +49,7 @@ CASES = {
     "transformer_kv": dict(backbone="transformer"),
     "transformer_recompute": dict(backbone="transformer", backbone_kwargs={"step_mode": "recompute"}),
     "mlp_oneshot": dict(backbone="mlp", n_layers=2, use_buffer=False, use_dt=False),
+    "rwkv7_token_match": dict(token_match=True),
 }
 
 
@@ -116,7 +117,8 @@ def test_deterministic_for_fixed_seed():
 @pytest.mark.parametrize(
     "field, value",
     [("backbone", "lstm"), ("d_model", 0), ("n_layers", -1), ("head_size", 5), ("pool_hidden", 2.5),
-     ("use_buffer", 1), ("use_dt", "yes"), ("dropout", 1.0), ("dt_max", 0.0)],
+     ("use_buffer", 1), ("use_dt", "yes"), ("dropout", 1.0), ("dt_max", 0.0), ("buffer_proj", "identity"),
+     ("token_match", 1)],
 )
 def test_bad_config_names_the_field(field, value):
     with pytest.raises(ValueError, match=f"GateConfig.{field}"):
@@ -155,3 +157,43 @@ def test_cue_mlp_encodes_the_leading_cues():
         _net(cue_mlp_dim=C + 1)
     with pytest.raises(ValueError, match="GateConfig.cue_mlp_width"):
         GateConfig(cue_mlp_width=0)
+
+
+def test_learned_buffer_projection_starts_as_the_identity():
+    """buffer_proj="learned" with token_dim == guidance_dim: a trainable map that starts where "auto" (identity) is."""
+    batch = dataclasses.replace(_batch(), buffer=torch.randn(2, 30, D))
+    auto = GateNetwork(GateConfig(), token_dim=D, guidance_dim=D, cue_dim=C, n_actions=A)
+    learned = GateNetwork(GateConfig(buffer_proj="learned"), token_dim=D, guidance_dim=D, cue_dim=C, n_actions=A)
+    assert not list(auto.buffer_proj.parameters()) and learned.buffer_proj.weight.requires_grad
+    learned.load_state_dict(auto.state_dict(), strict=False)  # same weights everywhere else
+    args = (batch.tokens, batch.mask, batch.buffer, batch.dt, batch.cues)
+    torch.testing.assert_close(learned.features(*args), auto.features(*args))
+
+
+def test_token_match_finds_the_token_the_buffer_is_about():
+    """token_match: the best per-token cosine; 1 when one valid token equals the latent (whatever the pool does),
+    masked tokens (even NaN) ignored, 0 for the null vector; gradients stay finite."""
+    with pytest.raises(ValueError, match="token_match"):
+        GateConfig(token_match=True, use_buffer=False)
+    net = GateNetwork(GateConfig(token_match=True), token_dim=G, guidance_dim=G, cue_dim=0, n_actions=A)
+    with torch.no_grad():  # an affine-free LayerNorm view: LN(x) is x centred and scaled
+        net.pool.norm.weight.fill_(1.0)
+        net.pool.norm.bias.zero_()
+    g = torch.Generator().manual_seed(1)
+    latent = torch.randn(G, generator=g)
+    latent -= latent.mean()  # LayerNorm keeps a zero-mean vector's direction
+    tokens = torch.randn(3, 5, G, generator=g)
+    tokens[:, 2] = 3.0 * latent
+    mask = torch.ones(3, 5, dtype=torch.bool)
+    tokens[1, 4] = float("nan")
+    mask[1, 4] = False
+    mask[2, 2] = False  # the matching token is masked in row 2
+    buffer = latent.expand(3, G).clone()
+    feats = net.features(tokens, mask, buffer, torch.zeros(3), torch.zeros(3, 0))
+    match = feats[:, G + 1]
+    torch.testing.assert_close(match[:2], torch.ones(2), atol=1e-5, rtol=0)
+    assert match[2] < 0.99
+    assert torch.all(net.features(tokens, mask, torch.zeros(3, G), torch.zeros(3), torch.zeros(3, 0))[:, G + 1] == 0)
+    tokens.requires_grad_(True)
+    net.features(tokens, mask, buffer, torch.zeros(3), torch.zeros(3, 0)).sum().backward()
+    assert torch.isfinite(tokens.grad[mask]).all()
