@@ -124,6 +124,8 @@ class FastSlowAdapter:
         reanchor: present a cached latent re-anchored to the current frame (the decision it encodes, read from
             the time elapsed since its query and from the ego's position now; see ``encode_decision``) instead of
             replaying the latent as it was answered. Fresh guidance is unchanged.
+        guidance_horizon_s: a cached latent older than this [s] is presented as the null vector (the plan it
+            encodes has run out); ``None``: never.
     """
 
     name = ADAPTER_NAME
@@ -132,7 +134,7 @@ class FastSlowAdapter:
 
     def __init__(self, benchmark: Any = None, weights: str | Path | None = DEFAULT_WEIGHTS, slow_budget: int = 2,
                  slow: DeliberativePlanner | None = None, model: FastPlanner | None = None, seed: int = 0,
-                 reanchor: bool = False):
+                 reanchor: bool = False, guidance_horizon_s: float | None = None):
         if model is None:
             if weights is None:
                 torch.manual_seed(seed)
@@ -147,6 +149,9 @@ class FastSlowAdapter:
         self._difficulty = 0.0
         self.last_decision = None
         self.reanchor = bool(reanchor)
+        if guidance_horizon_s is not None and not guidance_horizon_s > 0:
+            raise ValueError(f"{self.name}: guidance_horizon_s must be > 0 or None, got {guidance_horizon_s!r}")
+        self.guidance_horizon_s = guidance_horizon_s
         # latent bytes -> (frame of its query, the decision it encodes): for the age input and re-anchoring
         self._issued: dict[bytes, tuple[int, SlowDecision]] = {}
 
@@ -215,8 +220,11 @@ class FastSlowAdapter:
         return traj[0].numpy(), torch.softmax(logits[0], -1).numpy()
 
     def plan_fast(self, observation: Observation, tokens: SceneTokens, guidance: np.ndarray | None) -> Trajectory:
-        age = self.guidance_age(observation, guidance) if (self.model.cfg.age_input or self.reanchor) else 0
-        if self.reanchor and age > 0:
+        needs_age = self.model.cfg.age_input or self.reanchor or self.guidance_horizon_s is not None
+        age = self.guidance_age(observation, guidance) if needs_age else 0
+        if self.guidance_horizon_s is not None and age * FRAME_S > self.guidance_horizon_s:
+            guidance, age = None, 0
+        elif self.reanchor and age > 0:
             guidance = encode_decision(self._issued[np.asarray(guidance, np.float32).tobytes()][1], observation,
                                        elapsed_s=age * FRAME_S)
         traj, probs = self.plan_modes(tokens, guidance, age if self.model.cfg.age_input else 0)

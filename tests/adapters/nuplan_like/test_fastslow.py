@@ -382,3 +382,21 @@ def test_reanchored_guidance_reads_the_cached_decision_from_now(obs):
     ad.reanchor = False
     ad.plan_fast(later, ad.encode(later), g)
     np.testing.assert_array_equal(seen[2], g)
+
+
+def test_cached_guidance_past_its_horizon_is_the_null_vector(obs):
+    from asscg.core.protocols import Scenario
+
+    with pytest.raises(ValueError, match="guidance_horizon_s"):
+        FastSlowAdapter(weights=None, slow_budget=0, guidance_horizon_s=0.0)
+    ad = FastSlowAdapter(weights=None, slow_budget=0, guidance_horizon_s=4.0)
+    ad.reset(Scenario("x/0", "x", 0))
+    g = ad.query_slow(obs, ad.encode(obs)).latent
+    seen = []
+    real = ad.plan_modes
+    ad.plan_modes = lambda tokens, guidance, age=0: (seen.append(guidance), real(tokens, guidance, age))[1]
+    for later in (40, 41):  # 4.0 s still counts, 4.1 s has run out
+        o = dataclasses.replace(obs, frame=obs.frame + later)
+        ad.plan_fast(o, ad.encode(o), g)
+    np.testing.assert_array_equal(seen[0], g)
+    assert seen[1] is None
