@@ -6,7 +6,6 @@ truncated-diffusion head, scored on navtest (branch PDMS, sub-metrics, latency p
 """
 
 import argparse
-import json
 import time
 from pathlib import Path
 

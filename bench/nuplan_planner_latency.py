@@ -14,7 +14,6 @@ listed type, driven by the fast planner under ``always``). Budgets are a real kn
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import time
@@ -26,7 +25,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from asscg.adapters.nuplan_like.benchmark import NuplanLikeBenchmark  # noqa: E402
 from asscg.adapters.nuplan_like.fastslow import FastSlowAdapter  # noqa: E402
-from asscg.adapters.nuplan_like.scenarios import SCENARIO_TYPES  # noqa: E402
 from asscg.adapters.nuplan_like.slow_planner import DeliberativePlanner, SlowPlannerTimer  # noqa: E402
 from asscg.core.io import atomic_write_json  # noqa: E402
 from asscg.core.policies import make_policy  # noqa: E402

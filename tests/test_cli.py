@@ -1,7 +1,6 @@
 """The command line end to end on a tiny synthetic run: pipeline, resume, bad input, executors."""
 
 import json
-from pathlib import Path
 
 import pytest
 

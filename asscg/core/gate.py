@@ -24,7 +24,6 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Mapping
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from .backbones import BACKBONES, Backbone, State, build_backbone
@@ -119,12 +118,20 @@ class AttentionPool(nn.Module):
         self.norm = nn.LayerNorm(token_dim)
         self.score = nn.Sequential(nn.Linear(token_dim, hidden), nn.GELU(), nn.Linear(hidden, 1))
 
-    def forward(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        mask = mask.bool()
-        h = self.norm(tokens).masked_fill(~mask.unsqueeze(-1), 0.0)
-        s = self.score(h).squeeze(-1).masked_fill(~mask, torch.finfo(h.dtype).min)
+    def normalise(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """LayerNorm of each valid token [..., N, D]; masked tokens are zero vectors (zeroed before the norm too, so
+        a NaN there reaches neither the output nor any gradient)."""
+        keep = mask.bool().unsqueeze(-1)
+        return self.norm(tokens.masked_fill(~keep, 0.0)).masked_fill(~keep, 0.0)
+
+    def pool_normalised(self, h: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """The softmax-weighted sum of ``normalise``'s output: [..., N, D] -> [..., D]."""
+        s = self.score(h).squeeze(-1).masked_fill(~mask.bool(), torch.finfo(h.dtype).min)
         w = torch.softmax(s, dim=-1).unsqueeze(-2)  # [..., 1, N]
         return (w @ h).squeeze(-2)
+
+    def forward(self, tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        return self.pool_normalised(self.normalise(tokens, mask), mask)
 
 
 class GateNetwork(nn.Module):
@@ -185,7 +192,8 @@ class GateNetwork(nn.Module):
             raise ValueError(f"GateNetwork: tokens have width {tokens.shape[-1]}, expected token_dim={self.token_dim}")
         if cues.shape[-1] != self.cue_dim:
             raise ValueError(f"GateNetwork: cues have width {cues.shape[-1]}, expected cue_dim={self.cue_dim}")
-        pooled = self.pool(tokens, mask)
+        normed = self.pool.normalise(tokens, mask)  # shared by the pool and the per-token match
+        pooled = self.pool.pool_normalised(normed, mask)
         parts = [pooled]
         if self.cfg.use_buffer:
             if buffer.shape[-1] != self.guidance_dim:
@@ -197,7 +205,7 @@ class GateNetwork(nn.Module):
             den = (u.norm(dim=-1) * buffer.norm(dim=-1)).clamp_min(1e-8)
             parts.append(((u * buffer).sum(-1) / den).unsqueeze(-1))
             if self.cfg.token_match:
-                parts.append(self._token_match(tokens, mask, buffer).unsqueeze(-1))
+                parts.append(self._token_match(normed, mask, buffer).unsqueeze(-1))
         if self.cfg.use_dt:
             parts.append((torch.log1p(dt.clamp_min(0)) / self._log_dt_max).unsqueeze(-1))
         if self.cfg.cue_mlp_dim:
@@ -207,12 +215,11 @@ class GateNetwork(nn.Module):
             parts.append(cues)
         return torch.cat(parts, -1)
 
-    def _token_match(self, tokens: torch.Tensor, mask: torch.Tensor, buffer: torch.Tensor) -> torch.Tensor:
-        """[*S] best cosine between the buffer and any valid token (after the pool's LayerNorm and Proj); 0 for the
-        null vector or a frame without valid tokens."""
+    def _token_match(self, normed: torch.Tensor, mask: torch.Tensor, buffer: torch.Tensor) -> torch.Tensor:
+        """[*S] best cosine between the buffer and any valid token (``normed``: the pool's normalised tokens, through
+        Proj); 0 for the null vector or a frame without valid tokens."""
         mask = mask.bool()
-        # masked tokens are zeroed first (their values, even NaN, must not reach outputs or gradients)
-        u = self.buffer_proj(self.pool.norm(tokens.masked_fill(~mask.unsqueeze(-1), 0.0)))  # [*S, N, G]
+        u = self.buffer_proj(normed)  # [*S, N, G]
         b = buffer.unsqueeze(-2)
         cos = (u * b).sum(-1) / (u.norm(dim=-1) * b.norm(dim=-1)).clamp_min(1e-8)
         best = cos.masked_fill(~mask, -1.0).max(-1).values

@@ -95,7 +95,6 @@ def fit_profiles(ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Velocity [N, H] and curvature [N, H] profiles fitted to reference poses [N, H+1, 3] (nuPlan
     ``get_velocity_curvature_profiles_with_derivatives_from_poses``: least squares with jerk / curvature-rate
     penalties)."""
-    n = ref.shape[0]
     d = np.diff(ref[..., :2], axis=1)  # [N, H, 2]
     h = ref[:, :-1, 2]
     # displacement_k ~ dt * v_k * (cos h_k, sin h_k), v = CUM @ z

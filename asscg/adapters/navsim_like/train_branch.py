@@ -16,7 +16,7 @@ import torch
 from asscg.core.checkpoint import load_checkpoint, load_optimizer, read_checkpoint_meta, save_checkpoint, save_optimizer
 
 from .camera import CameraConfig, Renderer
-from .models import FAST, POSE_SCALE, SLOW, Branch, BranchConfig, to_tensor
+from .models import FAST, POSE_SCALE, SLOW, Branch, BranchConfig
 from .scene import HISTORY_IDX, Scene
 
 CONFIGS = {"fast": FAST, "slow": SLOW}

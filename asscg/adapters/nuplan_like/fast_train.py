@@ -44,10 +44,9 @@ from asscg.core.protocols import Scenario
 from . import features as fx
 from .benchmark import NuplanLikeBenchmark, cache_root
 from .fast_model import FastPlanner, FastPlannerConfig, to_torch
-from .fastslow import OUT_SCALE
 from asscg.core.checkpoint import load_checkpoint, read_checkpoint_meta
 
-from .fastslow import DEFAULT_WEIGHTS, FastSlowAdapter, model_meta, route_frame_target, save_fast_planner
+from .fastslow import OUT_SCALE, DEFAULT_WEIGHTS, FastSlowAdapter, model_meta, route_frame_target, save_fast_planner
 from .planners.expert import ExpertPlanner
 from .scenarios import GENERATOR_VERSION
 from .slow_planner import GUIDANCE_DIM, DeliberativePlanner, encode_decision

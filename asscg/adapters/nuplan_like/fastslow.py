@@ -191,10 +191,12 @@ class FastSlowAdapter:
     def guidance_age(self, observation: Observation, guidance: np.ndarray | None) -> int:
         """Frames since ``guidance`` was queried by this adapter in this episode; 0 for a latent it did not
         produce (e.g. one handed in by a test or another planner)."""
-        if guidance is None:
-            return 0
-        issued = self._issued.get(np.asarray(guidance, np.float32).tobytes())
+        issued = self._issued_record(guidance)
         return 0 if issued is None else max(0, int(observation.frame) - issued[0])
+
+    def _issued_record(self, guidance: np.ndarray | None) -> tuple[int, SlowDecision] | None:
+        """(query frame, decision) of a latent this adapter answered in this episode, else None."""
+        return None if guidance is None else self._issued.get(np.asarray(guidance, np.float32).tobytes())
 
     def check_guidance(self, guidance: np.ndarray | None) -> np.ndarray | None:
         if guidance is None:
@@ -221,12 +223,12 @@ class FastSlowAdapter:
 
     def plan_fast(self, observation: Observation, tokens: SceneTokens, guidance: np.ndarray | None) -> Trajectory:
         needs_age = self.model.cfg.age_input or self.reanchor or self.guidance_horizon_s is not None
-        age = self.guidance_age(observation, guidance) if needs_age else 0
+        issued = self._issued_record(guidance) if needs_age else None  # age-blind, replaying weights skip it
+        age = 0 if issued is None else max(0, int(observation.frame) - issued[0])
         if self.guidance_horizon_s is not None and age * FRAME_S > self.guidance_horizon_s:
             guidance, age = None, 0
         elif self.reanchor and age > 0:
-            guidance = encode_decision(self._issued[np.asarray(guidance, np.float32).tobytes()][1], observation,
-                                       elapsed_s=age * FRAME_S)
+            guidance = encode_decision(issued[1], observation, elapsed_s=age * FRAME_S)
         traj, probs = self.plan_modes(tokens, guidance, age if self.model.cfg.age_input else 0)
         ent = -(probs * np.log(np.maximum(probs, 1e-9))).sum() / np.log(len(probs))
         self._uncertainty = float(np.clip(ent, 0.0, 1.0))

@@ -37,7 +37,7 @@ import numpy as np
 from .metrics.geometry import oriented_boxes_overlap
 from .observation import Observation, project
 from .planners._geometry import IDMConfig, Path, idm_rollout_arrays, route_path, stop_line_obstacles
-from .planners.expert import DT2, LAT_ACC, TIMES2, ExpertPlanner
+from .planners.expert import LAT_ACC, TIMES2, ExpertPlanner
 
 GUIDANCE_DIM = 32
 LANES = ("route", "hold", "left", "right")

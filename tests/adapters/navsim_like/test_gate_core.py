@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from asscg.adapters.navsim_like.gate import SceneSample, _arrays, new_gate
+from asscg.adapters.navsim_like.gate import SceneSample, _arrays
 from asscg.core.train.sft import label_mask
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from asscg.adapters.navsim_like.models import FAST, BranchConfig, DiffusionHead, kmeans_anchors
+from asscg.adapters.navsim_like.models import BranchConfig, DiffusionHead, kmeans_anchors
 from asscg.adapters.navsim_like.train_branch import build_branch, load_branch
 from asscg.core.checkpoint import CheckpointMismatch, load_checkpoint, save_checkpoint
 

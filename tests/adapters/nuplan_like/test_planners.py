@@ -1,6 +1,5 @@
 """Reference planners: valid 8 s trajectories, the adapter contract, and (slow) full episodes for every type."""
 
-import numpy as np
 import pytest
 from _helpers import run_frames
 
