@@ -1,8 +1,10 @@
-"""navsim_like gate settings by 2-fold cross-validation over the navval seeds (navtest is never read).
+"""navsim_like gate settings by cross-validation over the navval rollout seeds (navtest is never read).
 
-Both branches of a trained run score every navval scene once; for each fold (train on one navval seed's scenes,
-score on the other's) and each training seed, the SL gate is fitted and GRPO (the preset's settings) is run from
-it at every lambda_slow. Prints held-out PDMS and slow usage per setting; writes OUT/gate_cv.json.
+Both branches of a trained run score every navval scene once. The rollout seeds are dealt round-robin into
+``--folds`` folds (default: one fold per seed), so the snapshots of one rollout never sit on both sides; for each
+fold (train on the other folds' scenes, score on its own) and each training seed, the SL gate is fitted and GRPO
+(the preset's settings) is run from it at every lambda_slow. Prints held-out PDMS and slow usage per setting;
+writes OUT/gate_cv.json.
 
     .venv/bin/python bench/navsim_gate_cv.py --models RUN/models --out runs/navsim_gate_cv --lambdas 0,0.003,0.01
 """
@@ -39,16 +41,22 @@ def main() -> None:
     ap.add_argument("--lambdas", default="0,0.003,0.01")
     ap.add_argument("--rounds", type=int, default=1)
     ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--folds", type=int, default=0, help="number of folds (0: one per navval rollout seed)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     samples = branch_scores(NavsimLikeBenchmark(SceneStore()), NavsimAdapter(args.models), "navval")
     seed_of = lambda s: s.scene_id.split("/")[1]  # noqa: E731  (scene ids are TYPE/SEED/T0)
-    folds = sorted({seed_of(s) for s in samples})
+    seeds = sorted({seed_of(s) for s in samples}, key=int)
+    n_folds = args.folds or len(seeds)
+    if not 2 <= n_folds <= len(seeds):
+        ap.error(f"--folds must be between 2 and the {len(seeds)} navval seeds, got {n_folds}")
+    fold_of = {sd: i % n_folds for i, sd in enumerate(seeds)}
+    folds = list(range(n_folds))
     lambdas = [float(x) for x in args.lambdas.split(",")]
     res: dict[str, list] = {"fast": [], "slow": [], "sl": [], **{f"rl_{lam:g}": [] for lam in lambdas}}
     for held in folds:
-        train = [s for s in samples if seed_of(s) != held]
-        test = [s for s in samples if seed_of(s) == held]
+        train = [s for s in samples if fold_of[seed_of(s)] != held]
+        test = [s for s in samples if fold_of[seed_of(s)] == held]
         res["fast"].append(scored(test, np.zeros(len(test), bool)))
         res["slow"].append(scored(test, np.ones(len(test), bool)))
         for seed in range(args.seeds):
@@ -61,7 +69,8 @@ def main() -> None:
                for k, vals in res.items()}
     for k, v in summary.items():
         print(f"{k:>10}: held-out PDMS {v['pdms']:.2f}  slow {100 * v['slow_share']:.0f} %")
-    atomic_write_json(args.out / "gate_cv.json", {"folds": folds, "rounds": args.rounds, "seeds": args.seeds,
+    fold_seeds = [[sd for sd in seeds if fold_of[sd] == f] for f in folds]
+    atomic_write_json(args.out / "gate_cv.json", {"folds": fold_seeds, "rounds": args.rounds, "seeds": args.seeds,
                                                   "summary": summary})
 
 

@@ -25,7 +25,12 @@ ACTIONS = [a.name for a in Binary]
 
 @dataclass(frozen=True)
 class Preset:
-    """Scene counts (seeds per type; up to 10 snapshots per rollout), training epochs, gate settings."""
+    """Scene counts (seeds per type; up to 10 snapshots per rollout), training epochs, gate settings.
+
+    ``val_t0_frames``: the snapshot frames of each navval rollout (the gate's training split). Snapshots of one
+    rollout are 1 s apart and share their outcome, so the gate learns from the number of distinct rollouts far
+    more than from the number of scenes: the full preset takes fewer snapshots of more rollouts.
+    """
 
     train_seeds: int = 6
     val_seeds: int = 2
@@ -36,15 +41,16 @@ class Preset:
     lambda_slow: float = 0.003  # 0.3 PDMS points per slow call; 0.01 (1 point) made GRPO drop the slow branch
     navhard_fraction: float = 0.33
     head: str = "mlp"
+    val_t0_frames: tuple[int, ...] = SplitSpec.t0_frames
 
 
-PRESETS = {"quick": Preset(), "full": Preset(20, 6, 6, 60, 40, 2)}
+PRESETS = {"quick": Preset(), "full": Preset(20, 30, 6, 60, 40, 2, val_t0_frames=tuple(range(10, 101, 20)))}
 BATCH_SIZE = 32
 
 
 def splits(p: Preset) -> list[SplitSpec]:
     return [SplitSpec("navtest", 32000, p.test_seeds), SplitSpec("navtrain", 30000, p.train_seeds),
-            SplitSpec("navval", 31000, p.val_seeds)]
+            SplitSpec("navval", 31000, p.val_seeds, p.val_t0_frames)]
 
 
 def train_scenes(store: SceneStore, p: Preset, workers: int = 2) -> list:
