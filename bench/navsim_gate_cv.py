@@ -42,9 +42,10 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=1)
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--folds", type=int, default=0, help="number of folds (0: one per navval rollout seed)")
+    ap.add_argument("--consistency", action="store_true", help="gate cues include the fast plan's consistency")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    samples = branch_scores(NavsimLikeBenchmark(SceneStore()), NavsimAdapter(args.models), "navval")
+    samples = branch_scores(NavsimLikeBenchmark(SceneStore()), NavsimAdapter(args.models, args.consistency), "navval")
     seed_of = lambda s: s.scene_id.split("/")[1]  # noqa: E731  (scene ids are TYPE/SEED/T0)
     seeds = sorted({seed_of(s) for s in samples}, key=int)
     n_folds = args.folds or len(seeds)
@@ -71,6 +72,7 @@ def main() -> None:
         print(f"{k:>10}: held-out PDMS {v['pdms']:.2f}  slow {100 * v['slow_share']:.0f} %")
     fold_seeds = [[sd for sd in seeds if fold_of[sd] == f] for f in folds]
     atomic_write_json(args.out / "gate_cv.json", {"folds": fold_seeds, "rounds": args.rounds, "seeds": args.seeds,
+                                                  "consistency": args.consistency,
                                                   "summary": summary})
 
 

@@ -14,13 +14,14 @@ from .camera import CameraConfig, Renderer
 from .models import POSE_SCALE, to_tensor
 from .pdms import score_proposals, scene_lane_map
 from .planners import constant_velocity, pdm_closed
-from .scene import Scene
+from .scene import HISTORY_IDX, Scene
 from .simulate import check_poses
 from .store import SceneStore
-from .train_branch import branch_inputs, load_branch
+from .train_branch import branch_inputs, load_branch, status_vector
 
 STATUS_DIM = 8
 TRAJ_DIM = 24
+CONSISTENCY_DIM = 1
 
 
 class NavsimLikeBenchmark:
@@ -72,16 +73,25 @@ class NavsimLikeBenchmark:
 
 class NavsimAdapter:
     """Fast and slow branches on rendered cameras. ``run_fast`` returns the gate's inputs: the fast ViT tokens and
-    cues = [fast poses / scale (24), ego status (8)]; the gate encodes the first 24 (the trajectory) with its learned
-    256-d MLP (``gate.GATE_CONFIG.cue_mlp_dim``)."""
+    cues = [fast poses / scale (24), ego status (8), consistency (1)]; the gate encodes the first 24 (the
+    trajectory) with its learned 256-d MLP (``gate.GATE_CONFIG.cue_mlp_dim``).
+
+    The consistency cue is ``log1p`` of the mean distance [m] between the fast plan and the fast branch's own plan
+    from the previous 2 Hz history frame (0.5 s earlier, same ego status), compared at the 7 shared times: a plan
+    that jumps between two frames 0.5 s apart is one the fast branch is unsure of. It costs one more fast pass
+    (part of the fast side's measured latency). Off by default (cues of 32): measured, it did not help the gate
+    (docs/navsim_like.md); ``Preset.consistency_cue`` turns it on for a run, and evaluation follows the trained
+    gate's cue size (``consistency_of_gate``).
+    """
 
     name = "navsim_like"
-    cue_dim = TRAJ_DIM + STATUS_DIM
 
-    def __init__(self, models_dir: str | Path):
+    def __init__(self, models_dir: str | Path, consistency: bool = False):
         self.fast = load_branch(Path(models_dir) / "fast", "fast")
         self.slow = load_branch(Path(models_dir) / "slow", "slow")
         self.token_dim = self.fast.cfg.embed
+        self.consistency = bool(consistency)
+        self.cue_dim = TRAJ_DIM + STATUS_DIM + CONSISTENCY_DIM * self.consistency
         self.r_fast = Renderer(CameraConfig(self.fast.cfg.img_w, self.fast.cfg.img_h))
         self.r_slow = Renderer(CameraConfig(self.slow.cfg.img_w, self.slow.cfg.img_h))
 
@@ -91,13 +101,40 @@ class NavsimAdapter:
         poses, tokens = model(to_tensor(images)[None], torch.from_numpy(status)[None])
         return poses[0].double().numpy(), tokens[0].numpy()
 
+    @torch.inference_mode()
+    def plan_consistency(self, scene: Scene, poses: np.ndarray) -> float:
+        """Mean distance [m] between ``poses`` (the fast plan at t0) and the fast plan from the history frame
+        0.5 s earlier, moved into the t0 frame; pose k + 1 of the earlier plan and pose k of the current one
+        describe the same time."""
+        if self.fast.cfg.frames != 1:
+            raise ValueError("navsim_like: the consistency cue needs a single-frame fast branch")
+        status = status_vector(scene, self.fast.cfg)
+        image = self.r_fast.render(scene, HISTORY_IDX[-2])[None]
+        prev = self.fast(to_tensor(image)[None], torch.from_numpy(status)[None])[0][0].double().numpy()
+        x, y, h = (float(v) for v in scene.ego_history[-2])  # the ego pose 0.5 s before t0, in the t0 frame
+        c, s = np.cos(h), np.sin(h)
+        prev_xy = np.stack([x + c * prev[:, 0] - s * prev[:, 1], y + s * prev[:, 0] + c * prev[:, 1]], -1)
+        return float(np.linalg.norm(prev_xy[1:] - np.asarray(poses)[:-1, :2], axis=1).mean())
+
     def run_fast(self, scene: Scene):
         poses, tokens = self._run(self.fast, self.r_fast, scene)
-        cues = np.concatenate([(poses / POSE_SCALE.numpy()).reshape(-1), scene.ego_status()]).astype(np.float32)
+        parts = [(poses / POSE_SCALE.numpy()).reshape(-1), scene.ego_status()]
+        if self.consistency:
+            parts.append([np.log1p(self.plan_consistency(scene, poses))])
+        cues = np.concatenate(parts).astype(np.float32)
         return poses, SceneTokens(tokens, np.ones(len(tokens), bool), self.name), GateCues(cues, {}, self.name)
 
     def run_slow(self, scene: Scene):
         return self._run(self.slow, self.r_slow, scene)[0]
+
+
+def consistency_of_gate(meta: dict) -> bool:
+    """Whether a gate checkpoint (its metadata) was trained with the consistency cue, read from its cue size."""
+    cue_dim = int(meta["cue_dim"])
+    if cue_dim not in (TRAJ_DIM + STATUS_DIM, TRAJ_DIM + STATUS_DIM + CONSISTENCY_DIM):
+        raise ValueError(f"navsim_like: gate cue_dim {cue_dim} fits neither cue layout "
+                         f"({TRAJ_DIM + STATUS_DIM} or {TRAJ_DIM + STATUS_DIM + CONSISTENCY_DIM})")
+    return cue_dim == TRAJ_DIM + STATUS_DIM + CONSISTENCY_DIM
 
 
 class PlannerAdapter:

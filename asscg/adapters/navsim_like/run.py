@@ -15,7 +15,8 @@ from asscg.core.report import aggregate, write_results
 from asscg.core.runner import run_scene
 from asscg.core.tasks import load_gate
 
-from .adapter import FixedBranch, NavsimAdapter, NavsimLikeBenchmark, Oracle, PlannerAdapter, RandomMatched
+from .adapter import (FixedBranch, NavsimAdapter, NavsimLikeBenchmark, Oracle, PlannerAdapter, RandomMatched,
+                      consistency_of_gate)
 from .gate import SceneSample, train_gate_rl, train_gate_sl
 from .store import SceneStore, SplitSpec
 from .train_branch import train_branch
@@ -42,6 +43,7 @@ class Preset:
     navhard_fraction: float = 0.33
     head: str = "mlp"
     val_t0_frames: tuple[int, ...] = SplitSpec.t0_frames
+    consistency_cue: bool = False  # the gate also reads the fast plan's consistency (``NavsimAdapter``)
 
 
 PRESETS = {"quick": Preset(), "full": Preset(20, 30, 6, 60, 40, 2, val_t0_frames=tuple(range(10, 101, 20)))}
@@ -92,7 +94,7 @@ def train_all(out: Path, p: Preset, store: SceneStore) -> NavsimLikeBenchmark:
     models = out / "models"
     train_branch("fast", train, models, epochs=p.fast_epochs, head=p.head, batch_size=BATCH_SIZE)
     train_branch("slow", train, models, epochs=p.slow_epochs, head=p.head, batch_size=BATCH_SIZE)
-    adapter = NavsimAdapter(models)
+    adapter = NavsimAdapter(models, consistency=p.consistency_cue)
     samples = branch_scores(bench, adapter, "navval")
     sl = train_gate_sl(samples, models)
     train_gate_rl(samples, models, sl, lambda_slow=p.lambda_slow, rounds=p.gate_rounds)
@@ -105,13 +107,16 @@ def evaluate(out: Path, split: str, store: SceneStore | None = None, models: Pat
     store = store or SceneStore()
     bench = bench or NavsimLikeBenchmark(store)
     models = models or out / "models"
-    adapter = NavsimAdapter(models)
+    loaded = {row: load_gate(models / row, expected={"action_space": "binary"}) for row in ("gate_sl", "gate_rl")}
+    cue_layouts = {consistency_of_gate(meta) for _, meta in loaded.values()}
+    if len(cue_layouts) != 1:
+        raise ValueError(f"navsim_like: gate_sl and gate_rl in {models} were trained on different cue layouts")
+    adapter = NavsimAdapter(models, consistency=cue_layouts.pop())
     scen = bench.scenes(split)
     samples = branch_scores(bench, adapter, split)
     f = np.array([s.fast for s in samples])
     s = np.array([s.slow for s in samples])
-    gates = {row: LearnedGate(load_gate(models / row, expected={"action_space": "binary"})[0], row,
-                              force_query_on_empty=False) for row in ("gate_sl", "gate_rl")}
+    gates = {row: LearnedGate(model, row, force_query_on_empty=False) for row, (model, _) in loaded.items()}
     rows = []
 
     def run(policy, adp, privileged=False, learned=False, name=None):
