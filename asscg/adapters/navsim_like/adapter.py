@@ -73,7 +73,7 @@ class NavsimLikeBenchmark:
 
 class NavsimAdapter:
     """Fast and slow branches on rendered cameras. ``run_fast`` returns the gate's inputs: the fast ViT tokens and
-    cues = [fast poses / scale (24), ego status (8), consistency (1)]; the gate encodes the first 24 (the
+    cues = [fast poses / scale (24), ego status (8)(, consistency (1))]; the gate encodes the first 24 (the
     trajectory) with its learned 256-d MLP (``gate.GATE_CONFIG.cue_mlp_dim``).
 
     The consistency cue is ``log1p`` of the mean distance [m] between the fast plan and the fast branch's own plan
