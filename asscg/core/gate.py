@@ -134,6 +134,12 @@ class AttentionPool(nn.Module):
         return self.pool_normalised(self.normalise(tokens, mask), mask)
 
 
+def _cosine(u: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Zero-safe cosine over the last axis: the null vector (empty buffer, DROP) gives exactly 0, with finite
+    gradients."""
+    return (u * b).sum(-1) / (u.norm(dim=-1) * b.norm(dim=-1)).clamp_min(1e-8)
+
+
 class GateNetwork(nn.Module):
     """Gate policy and value network.
 
@@ -200,10 +206,7 @@ class GateNetwork(nn.Module):
                 raise ValueError(
                     f"GateNetwork: buffer has width {buffer.shape[-1]}, expected guidance_dim={self.guidance_dim}"
                 )
-            u = self.buffer_proj(pooled)
-            # Zero-safe cosine: the null vector (empty buffer, DROP) gives exactly 0, with finite gradients.
-            den = (u.norm(dim=-1) * buffer.norm(dim=-1)).clamp_min(1e-8)
-            parts.append(((u * buffer).sum(-1) / den).unsqueeze(-1))
+            parts.append(_cosine(self.buffer_proj(pooled), buffer).unsqueeze(-1))
             if self.cfg.token_match:
                 parts.append(self._token_match(normed, mask, buffer).unsqueeze(-1))
         if self.cfg.use_dt:
@@ -219,9 +222,7 @@ class GateNetwork(nn.Module):
         """[*S] best cosine between the buffer and any valid token (``normed``: the pool's normalised tokens, through
         Proj); 0 for the null vector or a frame without valid tokens."""
         mask = mask.bool()
-        u = self.buffer_proj(normed)  # [*S, N, G]
-        b = buffer.unsqueeze(-2)
-        cos = (u * b).sum(-1) / (u.norm(dim=-1) * b.norm(dim=-1)).clamp_min(1e-8)
+        cos = _cosine(self.buffer_proj(normed), buffer.unsqueeze(-2))  # [*S, N]
         best = cos.masked_fill(~mask, -1.0).max(-1).values
         return torch.where(mask.any(-1) & (buffer.norm(dim=-1) > 0), best, torch.zeros_like(best))
 
