@@ -34,7 +34,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     bench = NavsimLikeBenchmark(SceneStore())
-    adapter = NavsimAdapter(args.models, consistency=True)
+    adapter = NavsimAdapter(args.models)  # the cue is computed here once, not also inside run_fast
     cue, fast, slow = [], [], []
     for sc in bench.scenes("navval")[:: args.every]:
         scene = bench.load(sc)
@@ -51,7 +51,8 @@ def main() -> None:
     for q in (0.5, 0.8, 0.9):
         t = np.quantile(cue, q)
         k = cue > t
-        print(f"cue > {t:.2f} m (top {100 * (1 - q):.0f} %): slow - fast {gain[k].mean():+.2f}, rest {gain[~k].mean():+.2f}")
+        print(f"cue > {t:.2f} m (top {100 * (1 - q):.0f} %): slow - fast {gain[k].mean():+.2f}, "
+              f"rest {gain[~k].mean():+.2f}")
 
 
 if __name__ == "__main__":

@@ -91,9 +91,12 @@ class NavsimAdapter:
         self.slow = load_branch(Path(models_dir) / "slow", "slow")
         self.token_dim = self.fast.cfg.embed
         self.consistency = bool(consistency)
-        self.cue_dim = TRAJ_DIM + STATUS_DIM + CONSISTENCY_DIM * self.consistency
         self.r_fast = Renderer(CameraConfig(self.fast.cfg.img_w, self.fast.cfg.img_h))
         self.r_slow = Renderer(CameraConfig(self.slow.cfg.img_w, self.slow.cfg.img_h))
+
+    @property
+    def cue_dim(self) -> int:
+        return TRAJ_DIM + STATUS_DIM + CONSISTENCY_DIM * self.consistency
 
     @torch.inference_mode()
     def _run(self, model, renderer, scene):

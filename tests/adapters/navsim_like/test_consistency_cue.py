@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from asscg.adapters.navsim_like.adapter import CONSISTENCY_DIM, STATUS_DIM, TRAJ_DIM, NavsimAdapter
+from asscg.adapters.navsim_like.adapter import STATUS_DIM, TRAJ_DIM, NavsimAdapter
 from asscg.adapters.navsim_like.camera import CameraConfig, Renderer
 from tests.adapters.navsim_like.conftest import make_scene, straight
 
@@ -26,7 +26,6 @@ def adapter(consistency=True) -> NavsimAdapter:
     ad = NavsimAdapter.__new__(NavsimAdapter)
     ad.fast = ConstantPlan()
     ad.token_dim, ad.consistency = 4, consistency
-    ad.cue_dim = TRAJ_DIM + STATUS_DIM + CONSISTENCY_DIM * consistency
     ad.r_fast = Renderer(CameraConfig(64, 32))
     return ad
 
