@@ -1,8 +1,12 @@
 """The ``asscg`` command line: thin wrappers that parse a config + overrides and call library functions.
 
-Every command takes ``--config FILE`` (default: the benchmark's quick preset ``configs/<benchmark>/quick.yaml``),
-``--out DIR`` and trailing ``key=value`` overrides (``rl.lambda_call=0.01 train.seeds=[0,1,2]``), and writes the
-resolved config into ``DIR/config.yaml``.
+The generic commands (``list collect train-sft train-rl eval demo compare``) touch only the pipeline and work
+for every suite alike: what runs is what the resolved config says. Every one takes ``--config FILE`` (default:
+the benchmark's quick preset ``configs/<benchmark>/quick.yaml``), ``--out DIR`` and trailing ``key=value``
+overrides (``rl.lambda_call=0.01 train.seeds=[0,1,2]``), and writes the resolved config into ``DIR/config.yaml``.
+
+A suite may contribute its own tools as a sub-command group (``SuiteFactory.commands``), mounted under the
+suite's name with dashes: ``asscg nuplan-like grid``, ``asscg navsim-like train-branch``.
 """
 
 from __future__ import annotations
@@ -35,11 +39,18 @@ def _fail(message: str) -> None:
     raise typer.Exit(2)
 
 
+_REPO = Path(__file__).resolve().parents[1]
+
+
 def _default_config(benchmark: str | None) -> Path | None:
+    """``configs/<benchmark>/quick.yaml`` of the working directory, else of the repository asscg came from."""
     if benchmark is None:
         return None
-    path = Path("configs") / benchmark / "quick.yaml"
-    return path if path.is_file() else None
+    for root in (Path("."), _REPO):
+        path = root / "configs" / benchmark / "quick.yaml"
+        if path.is_file():
+            return path
+    return None
 
 
 def _pipeline_config(config: Optional[Path], benchmark: Optional[str], executor: Optional[str],
@@ -127,21 +138,10 @@ def train_sft_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benc
 def train_rl_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benchmark: Optional[str] = BENCH_OPT,
                  executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT,
                  overrides: Optional[list[str]] = OVERRIDES):
-    """Rounds of behaviour rollouts + offline RL from the SFT gates (``algo=grpo|ppo``, default: train.algos)."""
+    """Rounds of behaviour rollouts + offline RL from the SFT gates, for each of ``train.algos`` (grpo, ppo)."""
     from .core.pipeline import collect_schedules, train_rl_stage, train_sft_stage
 
-    algo = None
-    rest = []
-    for item in overrides or []:
-        if item.startswith("algo="):
-            algo = item.split("=", 1)[1]
-        else:
-            rest.append(item)
-    cfg = _pipeline_config(config, benchmark, executor, rest)
-    algos = [algo] if algo else list(cfg.train.algos)
-    for a in algos:
-        if a not in ("grpo", "ppo"):
-            _fail(f"algo must be grpo or ppo, got {a!r}")
+    cfg = _pipeline_config(config, benchmark, executor, overrides)
     _setup(threads)
     run = _run(cfg, out)
     try:
@@ -150,7 +150,7 @@ def train_rl_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, bench
             if not run.ckpt("sft", seed).with_suffix(".json").exists():
                 schedules = schedules or collect_schedules(run)
                 train_sft_stage(run, schedules, seed)
-            for a in algos:
+            for a in cfg.train.algos:
                 typer.echo(f"{a} seed {seed}: {train_rl_stage(run, a, seed)}")
     finally:
         run.close()
@@ -169,9 +169,6 @@ def eval_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benchmark
              save_episodes: bool = typer.Option(False, "--save-episodes", help="write OUT/episodes/<row>/*.parquet"),
              overrides: Optional[list[str]] = OVERRIDES):
     """Evaluate policy rows (and trained gates found in the run dir) into ``OUT/results.json``."""
-    if benchmark == "navsim_like":  # one-shot benchmark: its own rows (asscg.adapters.navsim_like.run)
-        _navsim_eval(out, split or "navtest", models, threads)
-        return
     from .core.pipeline import evaluate
     from .core.report import plot_score_vs_compute, print_results
 
@@ -204,17 +201,13 @@ def eval_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benchmark
 
 
 @app.command()
-def demo(out: Path = OUT_OPT, benchmark: str = typer.Option("synthetic", "--benchmark", "-b"),
-         config: Optional[Path] = CONFIG_OPT, executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT,
-         overrides: Optional[list[str]] = OVERRIDES):
-    """The full pipeline on a benchmark's quick preset: schedules -> SFT -> behaviour rollouts -> RL -> eval."""
-    if benchmark == "navsim_like":
-        _navsim_demo(out, threads, overrides, config)
-        return
+def demo(out: Path = OUT_OPT, benchmark: Optional[str] = BENCH_OPT, config: Optional[Path] = CONFIG_OPT,
+         executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT, overrides: Optional[list[str]] = OVERRIDES):
+    """The full pipeline on a benchmark's quick preset: (prepare ->) schedules -> SFT -> RL -> eval."""
     from .core.pipeline import run_pipeline
     from .core.report import markdown_table, plot_score_vs_compute, print_results
 
-    cfg = _pipeline_config(config, benchmark, executor, overrides)
+    cfg = _pipeline_config(config, benchmark or (None if config else "synthetic"), executor, overrides)
     _setup(threads)
     try:
         results = run_pipeline(cfg, out)
@@ -256,178 +249,18 @@ def compare(results: list[Path] = typer.Argument(..., help="results.json files")
     print_results(merged)
 
 
-@app.command()
-def render(out: Path = typer.Option(..., "--out", "-o", help="output video (.gif, or .mp4 with ffmpeg)"),
-           benchmark: str = typer.Option("nuplan_like", "--benchmark", "-b"),
-           scene: str = typer.Option(..., "--scene", help="scene id TYPE/SEED, e.g. changing_lane/3"),
-           planner: str = typer.Option("idm", "--planner", help="reference planner"),
-           frames: Optional[int] = typer.Option(None, "--frames", help="render only the first N frames")):
-    """Top-down video of one episode of a reference planner."""
-    if benchmark == "navsim_like":
-        from .adapters.navsim_like.render import render_scene
+def _mount_suite_commands() -> None:
+    """Mount each registered suite's own command group under its name (``nuplan_like`` -> ``nuplan-like``)."""
+    from .core.registry import BENCHMARKS
+    from .core.suite import SuiteFactory
 
-        typer.echo(f"wrote {render_scene(scene, out, models=None if planner == 'idm' else Path(planner))}")
-        return
-    if benchmark != "nuplan_like":
-        _fail(f"render supports nuplan_like and navsim_like, got {benchmark!r}")
-    if "/" not in scene:
-        _fail(f"--scene must be TYPE/SEED, got {scene!r}")
-    stype, seed = scene.rsplit("/", 1)
-    try:
-        seed_i = int(seed)
-    except ValueError:
-        _fail(f"--scene seed must be an integer, got {seed!r}")
-    from .adapters.nuplan_like.render import render_episode
-
-    path = render_episode(stype, seed_i, planner, out, n_frames=frames)
-    typer.echo(f"wrote {path}")
+    for name, entry in BENCHMARKS.registered().items():
+        if isinstance(entry, SuiteFactory) and entry.commands is not None:
+            app.add_typer(entry.commands(), name=name.replace("_", "-"),
+                          help=f"{name}'s own tools. {entry.summary}")
 
 
-@app.command()
-def grid(out: Path = OUT_OPT, benchmark: str = typer.Option("nuplan_like", "--benchmark", "-b"),
-         split: str = typer.Option("hard20", "--split", help="split name, manifest path or seeds:N"),
-         max_per_type: Optional[int] = typer.Option(None, "--max-per-type", help="first N scenes per type"),
-         executor: str = typer.Option("local", "--executor", help="local | ray | serial"),
-         workers: int = typer.Option(1, "--workers", help="executor workers"),
-         threads: int = THREADS_OPT):
-    """Fixed-schedule grid: every scene under every_K (K in 1,3,5,10,20,50,100), never, first_then_cache (resumes)."""
-    if benchmark != "nuplan_like":
-        _fail(f"grid supports nuplan_like for now, got {benchmark!r}")
-    from .adapters.nuplan_like.fast_train import split_scenes
-    from .adapters.nuplan_like.grid import print_summary, run_grid
-
-    _setup(threads)
-    try:
-        scenes = split_scenes(split, max_per_type)
-    except (KeyError, ValueError) as exc:
-        _fail(str(exc))
-    summary = run_grid(scenes, out, executor=executor, workers=workers)
-    print_summary(summary)
-    typer.echo(f"wrote {out / 'grid.parquet'} and {out / 'grid_summary.json'}")
-
-
-@app.command()
-def intervals(scene: Optional[list[str]] = typer.Option(None, "--scene", help="TYPE/SEED (repeatable)"),
-              out: Path = typer.Option(Path("intervals"), "--out", "-o", help="output directory"),
-              split: Optional[str] = typer.Option(None, "--split", help="analyse a split instead of --scene"),
-              max_per_type: Optional[int] = typer.Option(None, "--max-per-type", help="first N scenes per type"),
-              base: str = typer.Option("every_10", "--base", help="base schedule (policy row)"),
-              tau_sim: float = typer.Option(0.95, "--tau-sim", help="equivalence threshold (cosine)"),
-              tau_perf: float = typer.Option(1.0, "--tau-perf", help="failure threshold [score points]"),
-              every: int = typer.Option(5, "--every", help="candidate frame spacing [frames]"),
-              executor: str = typer.Option("local", "--executor", help="serial | local | ray"),
-              workers: int = typer.Option(1, "--workers", help="parallel scenes"),
-              timelines: bool = typer.Option(True, "--timelines/--no-timelines", help="draw one PNG per scene"),
-              prune: bool = typer.Option(False, "--prune/--no-prune",
-                                         help="skip rollouts that cannot be failures (their delta is NaN)"),
-              reuse: Optional[Path] = typer.Option(None, "--reuse",
-                                                   help="earlier --out whose deltas to take over (coarser --every)"),
-              threads: int = THREADS_OPT):
-    """Equivalent / effective / failure intervals of episodes (paper 3.2); prints them and draws timelines.
-
-    Scenes are analysed through the executor and each is saved to OUT/scenes/ when done, so a rerun resumes;
-    ``--reuse`` refines an earlier run's candidate grid at the cost of the new candidates only."""
-    from .adapters.nuplan_like.intervals import IntervalConfig, analyse_scenes, draw_timeline, format_intervals, save
-    from .core.protocols import Scenario
-
-    _setup(threads)
-    scenes = []
-    for item in scene or []:
-        if "/" not in item:
-            _fail(f"--scene must be TYPE/SEED, got {item!r}")
-        stype, seed = item.rsplit("/", 1)
-        try:
-            scenes.append(Scenario(item, stype, int(seed)))
-        except ValueError:
-            _fail(f"--scene seed must be an integer, got {seed!r}")
-    if split:
-        from .adapters.nuplan_like.fast_train import split_scenes
-
-        scenes += split_scenes(split, max_per_type)
-    if not scenes:
-        _fail("give --scene TYPE/SEED or --split NAME")
-    try:
-        cfg = IntervalConfig(base=base, tau_sim=tau_sim, tau_perf=tau_perf, every=every, prune=prune)
-        results = analyse_scenes(scenes, out, cfg, executor=executor, workers=workers, reuse=reuse)
-    except ValueError as exc:
-        _fail(str(exc))
-    for res in results:
-        typer.echo(format_intervals(res))
-        if timelines:
-            png = draw_timeline(res, out / f"{res.scene_id.replace('/', '_')}_timeline.png")
-            typer.echo(f"  timeline: {png}")
-    stats = save(results, out, tau_perf)
-    typer.echo(f"{stats['scenes_with_failure']}/{stats['n_scenes']} scenes with a failure interval "
-               f"({100 * stats['fraction_with_failure']:.0f} %); wrote {out / 'intervals.json'}")
-
-
-# -- navsim_like (one-shot) ---------------------------------------------------------------------------------
-
-def _navsim_preset(overrides, config: Optional[Path] = None) -> str:
-    """The navsim_like preset: ``preset=NAME`` override, else the config's benchmark.options.preset, else quick."""
-    from .adapters.navsim_like.run import PRESETS
-
-    preset = "quick"
-    if config is not None:
-        import yaml
-
-        preset = ((yaml.safe_load(Path(config).read_text()) or {}).get("benchmark", {}).get("options", {})
-                  .get("preset", preset))
-    for item in overrides or []:
-        if item.startswith("preset="):
-            preset = item.split("=", 1)[1]
-    if preset not in PRESETS:
-        _fail(f"navsim_like preset must be one of {sorted(PRESETS)}, got {preset!r}")
-    return preset
-
-
-def _navsim_print(results: dict) -> None:
-    from .core.report import print_results
-
-    print_results(results)
-    typer.echo(json.dumps(results["meta"]))
-
-
-def _navsim_eval(out: Path, split: str, models: Optional[Path], threads: int) -> None:
-    from .adapters.navsim_like.run import evaluate
-
-    _setup(threads)
-    _navsim_print(evaluate(out, split, models=(Path(models) / "models") if models else None))
-    typer.echo(f"wrote {out}")
-
-
-def _navsim_demo(out: Path, threads: int, overrides, config: Optional[Path] = None) -> None:
-    from .adapters.navsim_like.run import demo
-
-    _setup(threads)
-    for res in demo(out, _navsim_preset(overrides, config)).values():
-        _navsim_print(res)
-    typer.echo(f"wrote {out / 'results.json'}")
-
-
-@app.command("train-branch")
-def train_branch_cmd(out: Path = OUT_OPT, benchmark: str = typer.Option("navsim_like", "--benchmark", "-b"),
-                     branch: str = typer.Option(..., "--branch", help="fast | slow"),
-                     epochs: Optional[int] = typer.Option(None, "--epochs", help="default: the preset's"),
-                     head: Optional[str] = typer.Option(None, "--head", help="mlp | diffusion (default: the preset's)"),
-                     threads: int = THREADS_OPT, overrides: Optional[list[str]] = OVERRIDES):
-    """Imitation-train one branch of a one-shot benchmark on its training split (checkpoints, resumable)."""
-    if benchmark != "navsim_like":
-        _fail(f"train-branch supports navsim_like, got {benchmark!r}")
-    if branch not in ("fast", "slow"):
-        _fail(f"--branch must be fast or slow, got {branch!r}")
-    if head not in (None, "mlp", "diffusion"):
-        _fail(f"--head must be mlp or diffusion, got {head!r}")
-    from .adapters.navsim_like.run import BATCH_SIZE, PRESETS, train_scenes
-    from .adapters.navsim_like.store import SceneStore
-    from .adapters.navsim_like.train_branch import train_branch
-
-    _setup(threads)
-    preset = PRESETS[_navsim_preset(overrides)]
-    scenes = train_scenes(SceneStore(), preset)
-    n = epochs or (preset.fast_epochs if branch == "fast" else preset.slow_epochs)
-    stem = train_branch(branch, scenes, out / "models", epochs=n, head=head or preset.head, batch_size=BATCH_SIZE)
-    typer.echo(f"wrote {stem}")
+_mount_suite_commands()
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -119,8 +119,8 @@ class LazySlow:
     def encode(self, obs):
         return self.inner.encode(obs)
 
-    def cues(self, obs, tokens):
-        return self.inner.cues(obs, tokens)
+    def cues(self, obs, tokens, guidance):
+        return self.inner.cues(obs, tokens, guidance)
 
     def query_slow(self, obs, tokens):
         return self.inner.query_slow(obs, tokens)

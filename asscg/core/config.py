@@ -50,14 +50,18 @@ def _check_keys(cls: type, data: Mapping[str, Any], path: str) -> None:
             _check_keys(sub, value, where)
 
 
-def from_dict(cls: type[C], data: Mapping[str, Any] | None, *, source: str = "config") -> C:
-    """Build ``cls`` from a plain mapping, strictly."""
+def from_dict(cls: type[C], data: Mapping[str, Any] | None, *, source: str = "config", prefix: str = "") -> C:
+    """Build ``cls`` from a plain mapping, strictly; ``prefix`` is where ``data`` sits in a larger config
+    (e.g. ``"benchmark.options"``), used in error messages."""
     data = dict(data or {})
-    _check_keys(cls, data, "")
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: {prefix or 'config'} must be a mapping, got {data!r}")
+    _check_keys(cls, data, prefix)
     try:
         return dacite.from_dict(cls, data, config=dacite.Config(strict=True, cast=[tuple], type_hooks={float: _int_to_float}))
     except dacite.WrongTypeError as exc:
-        raise ConfigError(f"{source}: field {exc.field_path!r} expects {_type_name(exc.field_type)}, got {exc.value!r}") from None
+        where = f"{prefix}.{exc.field_path}" if prefix else exc.field_path
+        raise ConfigError(f"{source}: field {where!r} expects {_type_name(exc.field_type)}, got {exc.value!r}") from None
     except dacite.DaciteError as exc:
         raise ConfigError(f"{source}: {exc}") from None
     except (TypeError, ValueError) as exc:  # __post_init__ validation

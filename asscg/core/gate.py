@@ -153,7 +153,7 @@ class GateNetwork(nn.Module):
 
     def __init__(self, cfg: GateConfig, token_dim: int, guidance_dim: int, cue_dim: int, n_actions: int):
         super().__init__()
-        for name, value, low in (("token_dim", token_dim, 1), ("guidance_dim", guidance_dim, 1),
+        for name, value, low in (("token_dim", token_dim, 1), ("guidance_dim", guidance_dim, int(cfg.use_buffer)),
                                  ("cue_dim", cue_dim, 0), ("n_actions", n_actions, 1)):
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"GateNetwork: {name} must be an integer >= {low}, got {value!r}")

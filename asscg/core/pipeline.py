@@ -1,5 +1,6 @@
-"""The training and evaluation pipeline, stage by stage, for any closed-loop suite.
+"""The training and evaluation pipeline, stage by stage, for any suite (closed loop or one shot).
 
+0. the suite's optional *prepare* stage (e.g. training a one-shot benchmark's branches);
 1. ``collect_schedules``: every training scene under each fixed stride K and Never (the SFT label source).
 2. ``train_sft``: per scene the best schedule's actions are the labels; one gate per training seed.
 3. ``collect_behaviour`` + ``train_rl``: rounds of (roll the current gate out R times per scene with the
@@ -20,18 +21,17 @@ from typing import Any, Sequence
 
 import torch
 
-from .actions import QCD, action_space, action_space_name
-from .config import save_resolved
+from .config import save_resolved, to_dict
 from .data import RolloutWriter, completed_episode_ids, read_episodes
 from .executor import Executor, make_executor
 from .gate import GateConfig, GateNetwork
 from .protocols import Scenario
-from .records import EpisodeArrays
+from .records import EpisodeArrays, EpisodeRecord
 from .report import aggregate, write_results
 from .runtime import RuntimeConfig
 from .sampling import BehaviourConfig
-from .suite import make_suite
-from .tasks import EpisodeTask, GroupTask, PolicySpec, load_gate, run_group_task, run_task, save_gate
+from .suite import make_adapter, make_suite, resolved_options
+from .tasks import EpisodeTask, GroupTask, PolicySpec, SuiteRef, load_gate, run_group_task, run_task, save_gate
 from .train.rl import RLConfig, train_rl
 from .train.sft import SFTConfig, best_schedule_labels, train_sft
 
@@ -40,11 +40,19 @@ log = logging.getLogger("asscg")
 
 @dataclass
 class BenchmarkSpec:
-    """Which suite to run. ``options`` go to the suite factory; ``adapter`` swaps in a registered adapter."""
+    """Which suite to run.
+
+    Attributes:
+        name: registered benchmark (or ``module:attr`` / ``file.py:attr`` of a ``SuiteFactory``).
+        options: the suite's typed options (loaded strictly by the suite's factory when the run starts).
+        adapter: a registered adapter name or import path to use instead of the suite's own adapter.
+        adapter_options: keyword options of the adapter factory (the suite's own adapter, or ``adapter``).
+    """
 
     name: str = "synthetic"
     options: dict[str, Any] = field(default_factory=dict)
     adapter: str | None = None
+    adapter_options: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -52,14 +60,14 @@ class CollectConfig:
     """Fixed-schedule (SFT label) and behaviour-rollout collection.
 
     Attributes:
-        split: the training split.
+        split: the training split (None = the suite's).
         strides: the fixed query strides K [frames] of the SFT label pool (Never is always added).
         rollouts: behaviour rollouts R per training scene and round.
         max_per_type: use only the first N training scenes of each type (None = all).
         chunk: episodes per executor batch (results are logged after each batch, so collection resumes).
     """
 
-    split: str = "train"
+    split: str | None = None
     strides: tuple[int, ...] = (1, 3, 5, 10, 20, 50, 100)
     rollouts: int = 10
     max_per_type: int | None = None
@@ -103,8 +111,9 @@ class EvalConfig:
     """Evaluation rows.
 
     Attributes:
-        split: the evaluation split.
-        policies: fixed / hand-designed rows ("every_K" for the strides) and suite extras ("optimum").
+        split: the evaluation split (None = the suite's test split).
+        policies: fixed / hand-designed rows ("every_K" for the strides), suite extras ("optimum"), and
+            "oracle": per scene the best of the fixed schedule rows evaluated with it (privileged).
         learned: learned rows to evaluate when their checkpoints exist ("sft", "sft_ppo", "sft_grpo").
         random_seeds: rollout seeds averaged for the random rows.
         max_per_type: use only the first N scenes of each type.
@@ -112,7 +121,7 @@ class EvalConfig:
             that support it, e.g. nuplan_like).
     """
 
-    split: str = "test"
+    split: str | None = None
     policies: tuple[str, ...] = ("always", "never", "every_1", "every_3", "every_5", "every_10", "every_20",
                                  "every_50", "every_100", "first_then_cache", "random_uniform", "random_matched",
                                  "difficulty", "uncertainty")
@@ -142,25 +151,37 @@ class PipelineConfig:
 # -- helpers ------------------------------------------------------------------------------------------------
 
 class Run:
-    """A run directory plus the objects a pipeline needs (suite, executor)."""
+    """A run directory plus the objects a pipeline needs (suite, adapter, executor).
+
+    The suite's options are resolved (defaults filled in, unknown keys refused) and recorded in
+    ``OUT/config.yaml``; the suite's prepare stage, if any, runs here and its adapter options are recorded too.
+    """
 
     def __init__(self, cfg: PipelineConfig, out: str | Path, executor: Executor | None = None):
-        self.cfg = cfg
         self.out = Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
-        self.suite = make_suite(cfg.benchmark.name, cfg.benchmark.options, cfg.benchmark.adapter)
+        b = cfg.benchmark
+        options = resolved_options(b.name, b.options)
+        self.suite = make_suite(b.name, options)
+        if self.suite.prepare is not None:
+            adapter_options = {**self.suite.prepare(self.out), **b.adapter_options}
+        else:
+            adapter_options = dict(b.adapter_options)
+        self.cfg = dataclasses.replace(cfg, benchmark=dataclasses.replace(b, options=options,
+                                                                           adapter_options=adapter_options))
+        self.ref = SuiteRef(b.name, options, b.adapter, adapter_options)
+        self.adapter, _ = self.ref.adapter_and_privileged()
+        self.space = self.suite.space
+        self.action_names = list(self.space.members)
         self.executor = executor or make_executor(cfg.executor, cfg.workers)
-        self.space = "qcd" if getattr(self.suite, "kind", "closed_loop") == "closed_loop" else "binary"
-        self.action_names = [a.name for a in action_space(self.space)]
         self.models_dir = self.out / "models"
-        save_resolved(cfg, self.out)
+        save_resolved(self.cfg, self.out)
 
     def close(self) -> None:
         self.executor.close()
 
     def scenarios(self, split: str, max_per_type: int | None) -> list[Scenario]:
-        bench = self.suite.benchmark
-        scenes = list(bench.scenarios(split) if hasattr(bench, "scenarios") else bench.scenes(split))
+        scenes = list(self.suite.benchmark.scenarios(split))
         if max_per_type is None:
             return scenes
         taken: dict[str, int] = {}
@@ -175,8 +196,9 @@ class Run:
              salt: int = 3, adapter: str | None = None, save: str = "") -> EpisodeTask:
         """``save``: a row name; with ``eval.save_episodes`` its episodes go to ``OUT/episodes/<row>/``."""
         episodes = str(self.out / "episodes" / save) if save and self.cfg.eval.save_episodes else ""
-        return EpisodeTask(self.cfg.benchmark.name, self.cfg.benchmark.options, adapter or self.cfg.benchmark.adapter,
-                           policy, scenario, seed, rollout, _runtime_dict(self.cfg.runtime), keep, salt, episodes)
+        ref = self.ref if adapter is None else dataclasses.replace(self.ref, adapter=adapter)
+        return EpisodeTask(ref, policy, scenario, seed, rollout, _runtime_dict(self.cfg.runtime), keep, salt,
+                           episodes)
 
     def run(self, tasks: Sequence[EpisodeTask], desc: str) -> list[Any]:
         return self.executor.map(run_task, list(tasks), desc=desc)
@@ -229,22 +251,22 @@ def collect_schedules(run: Run) -> list[EpisodeArrays]:
     """Stage 1: every training scene under each fixed stride and Never (features logged)."""
     c = run.cfg.collect
     policies = [PolicySpec("fixed", f"every_{k}") for k in c.strides] + [PolicySpec("fixed", "never")]
-    scenes = run.scenarios(c.split, c.max_per_type)
+    scenes = run.scenarios(c.split or run.suite.splits.train, c.max_per_type)
     tasks = [run.task(p, s, seed=0, rollout=0, keep=True) for s in scenes for p in policies]
     return _collect(run, run.out / "logs" / "schedules", tasks, "schedules")
 
 
 def _new_gate(run: Run, seed: int) -> GateNetwork:
     torch.manual_seed(seed)
-    a = run.suite.adapter
-    return GateNetwork(run.cfg.gate, a.token_dim, getattr(a, "guidance_dim", 1), a.cue_dim, len(run.action_names))
+    a = run.adapter
+    return GateNetwork(run.cfg.gate, a.token_dim, a.guidance_dim, a.cue_dim, run.space.n)
 
 
 def check_gate(run: Run, stem: Path) -> None:
     """Refuse a checkpoint that does not fit this run's adapter and action space (raises CheckpointMismatch)."""
-    a = run.suite.adapter
-    load_gate(stem, expected={"action_space": run.space, "token_dim": a.token_dim,
-                              "guidance_dim": getattr(a, "guidance_dim", 1), "cue_dim": a.cue_dim})
+    a = run.adapter
+    load_gate(stem, expected={"action_space": run.space.name, "token_dim": a.token_dim,
+                              "guidance_dim": a.guidance_dim, "cue_dim": a.cue_dim})
 
 
 def train_sft_stage(run: Run, schedules: list[EpisodeArrays], seed: int) -> Path:
@@ -252,10 +274,10 @@ def train_sft_stage(run: Run, schedules: list[EpisodeArrays], seed: int) -> Path
     stem = run.ckpt("sft", seed)
     if stem.with_suffix(".json").exists():
         return stem
-    labels = best_schedule_labels(schedules)
+    labels = best_schedule_labels(schedules, run.space.costly)
     model = _new_gate(run, seed)
     stats = train_sft(model, labels, dataclasses.replace(run.cfg.sft, seed=seed), progress=True)
-    save_gate(stem, model, run.space, {"row": "sft", "seed": seed,
+    save_gate(stem, model, run.space, {"row": "sft", "seed": seed, "sft": to_dict(run.cfg.sft),
                                        "train_stats": {"loss": stats.loss[-1], "accuracy": stats.accuracy[-1]}})
     return stem
 
@@ -265,10 +287,9 @@ def collect_behaviour(run: Run, stem: Path, tag: str, seed: int, round_idx: int)
     c = run.cfg.collect
     spec = PolicySpec("learned", tag, checkpoint=str(stem), sample=True,
                       behaviour=dataclasses.asdict(run.cfg.behaviour), allowed_actions=run.cfg.train.allowed_actions)
-    scenes = run.scenarios(c.split, c.max_per_type)
-    b = run.cfg.benchmark
+    scenes = run.scenarios(c.split or run.suite.splits.train, c.max_per_type)
     # The R rollouts of a scene run in lockstep: one batched gate call per frame for all of them.
-    tasks = [GroupTask(b.name, b.options, b.adapter, spec, s,
+    tasks = [GroupTask(run.ref, spec, s,
                        tuple(seed * 1_000_003 + round_idx * 10_007 + r for r in range(c.rollouts)),
                        tuple(range(c.rollouts)), _runtime_dict(run.cfg.runtime), True, 11) for s in scenes]
     return _collect(run, run.out / "logs" / f"{tag}_seed{seed}_round{round_idx}", tasks, f"{tag} round {round_idx}")
@@ -284,7 +305,7 @@ def train_rl_stage(run: Run, algo: str, seed: int) -> Path:
     check_gate(run, sft_stem)
     reference, _ = load_gate(sft_stem)
     current = sft_stem
-    cost_action = int(QCD.QUERY) if run.space == "qcd" else 1
+    cost_action = run.space.costly
     for r in range(run.cfg.train.rounds):
         stem = run.ckpt(f"{row}_round{r}", seed)
         if not stem.with_suffix(".json").exists():
@@ -293,10 +314,11 @@ def train_rl_stage(run: Run, algo: str, seed: int) -> Path:
             model.train()
             cfg = dataclasses.replace(run.cfg.rl, algo=algo, seed=seed * 100 + r)
             stats = train_rl(model, reference, episodes, cfg, cost_action=cost_action, progress=True)
-            save_gate(stem, model, run.space, {"row": row, "seed": seed, "round": r, "train_stats": stats.last})
+            save_gate(stem, model, run.space, {"row": row, "seed": seed, "round": r, "rl": to_dict(cfg),
+                                               "train_stats": stats.last})
         current = stem
     model, meta = load_gate(current)
-    save_gate(final, model, run.space, {**{k: meta[k] for k in ("train_stats",) if k in meta}, "row": row,
+    save_gate(final, model, run.space, {**{k: meta[k] for k in ("train_stats", "rl") if k in meta}, "row": row,
                                         "seed": seed, "rounds": run.cfg.train.rounds})
     return final
 
@@ -310,14 +332,29 @@ def train_all(run: Run) -> None:
 
 
 def _policy_spec(run: Run, name: str, ratio: Sequence[float] | None) -> PolicySpec:
-    if name in getattr(run.suite, "extra_policies", {}):
-        params = {}
-        if name == "optimum" and run.cfg.runtime.max_reuse_age is not None:
-            params = {"max_reuse_age": run.cfg.runtime.max_reuse_age}
-        return PolicySpec("extra", name, params)
+    if name in run.suite.extra_policies:
+        return PolicySpec("extra", name)
     if name == "random_matched":
         return PolicySpec("fixed", name, {"ratio": list(ratio)} if ratio is not None else {})
     return PolicySpec("fixed", name)
+
+
+ORACLE = "oracle"
+_LEARNED_PRIMARY = ("sft_grpo", "sft_ppo", "sft")
+
+
+def schedule_oracle(run: Run, episodes: Sequence[EpisodeRecord]) -> list[EpisodeRecord]:
+    """The privileged per-scene oracle over fixed schedules: for each scene the episode with the best score,
+    then the fewest costly actions, then the row name (one shot: the better branch, FAST on ties)."""
+    best: dict[str, EpisodeRecord] = {}
+
+    def key(ep: EpisodeRecord):
+        return (-ep.score, sum(f.action == run.space.costly for f in ep.frames), ep.policy)
+
+    for ep in episodes:
+        if ep.scene_id not in best or key(ep) < key(best[ep.scene_id]):
+            best[ep.scene_id] = ep
+    return [best[s] for s in sorted(best)]
 
 
 def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | None = None,
@@ -328,21 +365,21 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
     ``planners`` adds one row per reference planner of the suite (run alone, with the policy ``never``).
     """
     e = run.cfg.eval
-    split = split or e.split
+    split = split or e.split or run.suite.splits.test
     scenes = run.scenarios(split, e.max_per_type)
-    if policies is None:  # the configured rows plus the suite's own (privileged) policies, e.g. an oracle
-        policies = list(e.policies) + [p for p in getattr(run.suite, "extra_policies", {}) if p not in e.policies]
+    if policies is None:  # the configured rows plus the suite's own (privileged) policies, e.g. an optimum
+        policies = list(e.policies) + [p for p in run.suite.extra_policies if p not in e.policies]
     policies = list(policies)
     learned = list(e.learned if learned is None else learned)
     rows: list[dict[str, Any]] = []
     matched_ratio: list[float] | None = None
     for name in planners or []:
         adapter = f"planner:{name}"
-        privileged = bool(make_suite(run.cfg.benchmark.name, run.cfg.benchmark.options, adapter).planner_privileged)
+        _, privileged = make_adapter(run.ref.name, run.ref.options, adapter)
         tasks = [run.task(PolicySpec("fixed", "never"), sc, seed=0, rollout=0, adapter=adapter, save=name)
                  for sc in scenes]
         eps = run.run(tasks, f"eval {name}")
-        rows.append(aggregate(name, eps, run.action_names, privileged=privileged))
+        rows.append(aggregate(name, eps, run.action_names, run.space.costly, privileged=privileged))
     for row in learned:
         stems = [(s, run.ckpt(row, s)) for s in run.cfg.train.seeds if run.ckpt(row, s).with_suffix(".json").exists()]
         if not stems:
@@ -354,11 +391,14 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         eps = run.run(tasks, f"eval {row}")
         for ep, task in zip(eps, tasks):
             ep.meta["train_seed"] = task.rollout
-        rows.append(aggregate(row, eps, run.action_names, learned=True))
-    primary = next((r for r in reversed(rows) if r["policy"] in ("sft_grpo", "sft_ppo", "sft")), None)
+        rows.append(aggregate(row, eps, run.action_names, run.space.costly, learned=True))
+    primary = next((r for r in reversed(rows) if r["policy"] in _LEARNED_PRIMARY), None)
     if primary is not None:
         matched_ratio = [primary["action_ratio"][n] for n in run.action_names]
+    schedule_eps: list[EpisodeRecord] = []
     for name in policies:
+        if name == ORACLE:
+            continue
         if name == "random_matched" and matched_ratio is None:
             log.warning("random_matched skipped: no learned row to match")
             continue
@@ -368,13 +408,20 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         eps = run.run(tasks, f"eval {name}")
         for ep in eps:
             ep.meta["train_seed"] = ep.seed
-        privileged = spec.kind == "extra"
-        rows.append(aggregate(name, eps, run.action_names, privileged=privileged))
+        if spec.kind == "fixed" and not name.startswith("random"):
+            schedule_eps.extend(eps)
+        rows.append(aggregate(name, eps, run.action_names, run.space.costly, privileged=spec.kind == "extra"))
+    if ORACLE in policies:
+        if not schedule_eps:
+            raise ValueError("eval.policies: 'oracle' picks per scene the best fixed schedule row; list at least "
+                             "one (e.g. always, never, every_5)")
+        rows.append(aggregate(ORACLE, schedule_oracle(run, schedule_eps), run.action_names, run.space.costly,
+                              privileged=True))
     order = {name: i for i, name in enumerate(list(planners or []) + policies + learned)}
     rows.sort(key=lambda r: order.get(r["policy"], len(order)))
     results = {"benchmark": run.cfg.benchmark.name, "split": split, "rows": rows}
     write_results(run.out / out_name, run.cfg.benchmark.name, split, rows,
-                  {"n_scenes": len(scenes), "train_seeds": list(run.cfg.train.seeds), "space": action_space_name(action_space(run.space))})
+                  {"n_scenes": len(scenes), "train_seeds": list(run.cfg.train.seeds), "space": run.space.name})
     return results
 
 

@@ -4,7 +4,11 @@ Fixed and hand-designed policies (the paper's control rows) plus the learned gat
 ``asscg.core.registry.POLICIES``; ``make_policy("every_5")`` builds one from its row name.
 
 Row names: ``always``, ``never``, ``every_K``, ``first_then_cache``, ``random_uniform``, ``random_matched``,
-``difficulty``, ``uncertainty``; learned gates are built with ``LearnedGate`` from a trained network.
+``difficulty``, ``uncertainty``; learned gates are built with ``LearnedGate`` from a trained network. Every row is
+written against an :class:`~asscg.core.actions.ActionSpace` (default QCD): ``always`` proposes the costly action
+(QUERY, or SLOW one shot), ``never`` the null action (DROP, or FAST), and the rows that reuse guidance between
+queries need a space with a reuse action. The per-scene ``oracle`` row is built by the pipeline from the fixed
+rows' episodes (``asscg.core.pipeline.evaluate``).
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from .actions import QCD
+from .actions import QCD_SPACE, ActionSpace
 from .gate_io import GateFrame
 from .protocols import Decision, EpisodeContext, GateInput
 from .registry import POLICIES
@@ -29,8 +33,15 @@ def _seeded_rng(context: EpisodeContext, salt: int) -> np.random.Generator:
 
 
 class _FixedPolicy:
+    """Base of the fixed rows. ``space``: the action space the row proposes in."""
+
     learned = False
     privileged = False
+    space: ActionSpace = QCD_SPACE
+
+    def _between(self) -> int:
+        """What a row proposes between its queries: reuse the buffer, or the null action without one."""
+        return int(self.space.reuse if self.space.uses_buffer else self.space.null)
 
     def reset(self, context: EpisodeContext) -> None:
         self.context = context
@@ -41,36 +52,43 @@ class _FixedPolicy:
 
 @POLICIES.register("always")
 class AlwaysQuery(_FixedPolicy):
-    """QUERY every frame (AsyncDriver's default)."""
+    """The costly action every frame: QUERY (AsyncDriver's default), or SLOW one shot."""
 
     name = "always"
 
+    def __init__(self, space: ActionSpace = QCD_SPACE):
+        self.space = space
+
     def act(self, inp: GateInput) -> Decision:
-        return Decision(int(QCD.QUERY))
+        return Decision(int(self.space.costly))
 
 
 @POLICIES.register("never")
 class NeverQuery(_FixedPolicy):
-    """DROP every frame after the forced first QUERY: the fast planner alone."""
+    """The null action every frame: the fast planner alone, no slow call at all (the paper's All-Drop / FAST)."""
 
     name = "never"
 
+    def __init__(self, space: ActionSpace = QCD_SPACE):
+        self.space = space
+
     def act(self, inp: GateInput) -> Decision:
-        return Decision(int(QCD.QUERY if inp.frame == 0 else QCD.DROP))
+        return Decision(int(self.space.null))
 
 
 @POLICIES.register("every_k")
 class EveryK(_FixedPolicy):
-    """QUERY every ``k`` frames (frames 0, k, 2k, ...), CACHE in between."""
+    """The costly action every ``k`` frames (frames 0, k, 2k, ...), reuse (or the null action) in between."""
 
-    def __init__(self, k: int):
+    def __init__(self, k: int, space: ActionSpace = QCD_SPACE):
         if int(k) < 1:
             raise ValueError(f"every_k: stride k must be >= 1, got {k}")
         self.k = int(k)
         self.name = f"every_{self.k}"
+        self.space = space
 
     def act(self, inp: GateInput) -> Decision:
-        return Decision(int(QCD.QUERY if inp.frame % self.k == 0 else QCD.CACHE))
+        return Decision(int(self.space.costly) if inp.frame % self.k == 0 else self._between())
 
 
 @POLICIES.register("first_then_cache")
@@ -79,8 +97,13 @@ class FirstThenCache(_FixedPolicy):
 
     name = "first_then_cache"
 
+    def __init__(self, space: ActionSpace = QCD_SPACE):
+        if not space.uses_buffer:
+            raise ValueError(f"first_then_cache needs an action space with a reuse action; {space.name!r} has none")
+        self.space = space
+
     def act(self, inp: GateInput) -> Decision:
-        return Decision(int(QCD.QUERY if inp.frame == 0 else QCD.CACHE))
+        return Decision(int(self.space.costly if inp.frame == 0 else self.space.reuse))
 
 
 @POLICIES.register("random_uniform")
@@ -89,12 +112,16 @@ class RandomUniform(_FixedPolicy):
 
     name = "random_uniform"
 
+    def __init__(self, space: ActionSpace = QCD_SPACE):
+        self.space = space
+
     def reset(self, context: EpisodeContext) -> None:
         super().reset(context)
         self.rng = _seeded_rng(context, 1)
 
     def act(self, inp: GateInput) -> Decision:
-        return Decision(int(self.rng.integers(len(QCD))), float(np.log(1.0 / len(QCD))), (1 / 3,) * 3)
+        n = self.space.n
+        return Decision(int(self.rng.integers(n)), float(np.log(1.0 / n)), (1 / n,) * n)
 
 
 @POLICIES.register("random_matched")
@@ -102,15 +129,17 @@ class RandomMatched(_FixedPolicy):
     """Random actions drawn i.i.d. with a given action ratio (matched to a learned gate's usage).
 
     Args:
-        ratio: (QUERY, CACHE, DROP) frequencies; normalised.
+        ratio: one frequency per action of the space (QCD: QUERY, CACHE, DROP); normalised. Default uniform.
     """
 
     name = "random_matched"
 
-    def __init__(self, ratio: Sequence[float] = (1 / 3, 1 / 3, 1 / 3)):
-        p = np.asarray(ratio, dtype=np.float64)
-        if p.shape != (len(QCD),) or np.any(p < 0) or p.sum() <= 0:
-            raise ValueError(f"random_matched: ratio must be {len(QCD)} non-negative numbers, got {ratio}")
+    def __init__(self, ratio: Sequence[float] | None = None, space: ActionSpace = QCD_SPACE):
+        self.space = space
+        p = np.full(space.n, 1.0 / space.n) if ratio is None else np.asarray(ratio, dtype=np.float64)
+        if p.shape != (space.n,) or np.any(p < 0) or p.sum() <= 0:
+            raise ValueError(f"random_matched: ratio must be {space.n} non-negative numbers "
+                             f"({', '.join(space.members)}), got {ratio}")
         self.p = p / p.sum()
 
     def reset(self, context: EpisodeContext) -> None:
@@ -118,14 +147,15 @@ class RandomMatched(_FixedPolicy):
         self.rng = _seeded_rng(context, 2)
 
     def act(self, inp: GateInput) -> Decision:
-        a = int(self.rng.choice(len(QCD), p=self.p))
+        a = int(self.rng.choice(self.space.n, p=self.p))
         return Decision(a, float(np.log(self.p[a])), tuple(self.p))
 
 
 class _SignalTrigger(_FixedPolicy):
     signal = ""
 
-    def __init__(self, threshold: float = 0.5, min_interval: int = 1):
+    def __init__(self, threshold: float = 0.5, min_interval: int = 1, space: ActionSpace = QCD_SPACE):
+        self.space = space
         if int(min_interval) < 1:
             raise ValueError(f"{self.name}: min_interval must be >= 1, got {min_interval}")
         self.threshold = float(threshold)
@@ -136,7 +166,7 @@ class _SignalTrigger(_FixedPolicy):
             raise KeyError(f"policy {self.name!r} needs the adapter signal {self.signal!r}; "
                            f"this adapter provides: {sorted(inp.cues.signals) or 'none'}")
         fire = inp.cues.signals[self.signal] >= self.threshold and (inp.buffer_empty or inp.dt >= self.min_interval)
-        return Decision(int(QCD.QUERY if fire else QCD.CACHE))
+        return Decision(int(self.space.costly) if fire else self._between())
 
 
 @POLICIES.register("difficulty")
@@ -165,8 +195,8 @@ class LearnedGate:
         behaviour: the behaviour policy's temperature / epsilon schedule.
         allowed_actions: actions the gate may propose (e.g. without DROP for the ablation); default all.
         salt: extra RNG stream id, so different learned rows draw independent samples.
-        force_query_on_empty: closed loop: only QUERY is allowed while the buffer is empty (frame 0). One-shot
-            gates have no buffer and set this False.
+        space: the action space; while the buffer is empty the gate may propose only ``space.first_action``
+            (QCD: QUERY) when the space names one.
     """
 
     learned = True
@@ -174,19 +204,21 @@ class LearnedGate:
 
     def __init__(self, model: torch.nn.Module, name: str = "learned", *, sample: bool = False,
                  behaviour: BehaviourConfig | None = None, allowed_actions: Sequence[int] | None = None,
-                 salt: int = 3, force_query_on_empty: bool = True):
+                 salt: int = 3, space: ActionSpace = QCD_SPACE):
         self.model = model.eval()
         self.name = name
         self.sample = sample
         self.behaviour = behaviour or BehaviourConfig()
-        n_actions = int(getattr(model, "n_actions", len(QCD)))
-        allowed = np.ones(n_actions, bool)
+        if int(model.n_actions) != space.n:
+            raise ValueError(f"learned gate {name!r} has {model.n_actions} actions; the {space.name!r} space has "
+                             f"{space.n}")
+        allowed = np.ones(space.n, bool)
         if allowed_actions is not None:
             allowed[:] = False
             allowed[list(allowed_actions)] = True
         self.allowed = allowed
         self.salt = salt
-        self.force_query_on_empty = force_query_on_empty
+        self.space = space
 
     def reset(self, context: EpisodeContext) -> None:
         self.reset_batch([context])
@@ -212,9 +244,9 @@ class LearnedGate:
         out = {}
         for slot, inp in inputs.items():
             allowed = self.allowed.copy()
-            if inp.buffer_empty and self.force_query_on_empty:
+            if inp.buffer_empty and self.space.first_action is not None:
                 allowed[:] = False
-                allowed[int(QCD.QUERY)] = True
+                allowed[int(self.space.first_action)] = True
             if self.sample:
                 s = sample_action(logits[slot], self.behaviour, self.rngs[slot], allowed)
                 extras = {"h_norm": s.h_norm, "temperature": s.temperature, "epsilon": s.epsilon}
@@ -227,9 +259,10 @@ class LearnedGate:
 _EVERY_K = re.compile(r"^every_(\d+)$")
 
 
-def make_policy(name: str, **params: Any):
-    """Build a fixed policy from its row name (``"every_10"`` -> ``EveryK(10)``) or a registry entry."""
+def make_policy(name: str, space: ActionSpace = QCD_SPACE, **params: Any):
+    """Build a fixed policy for ``space`` from its row name (``"every_10"`` -> ``EveryK(10)``) or a registry
+    entry (a registered policy takes ``space`` as a keyword)."""
     match = _EVERY_K.match(name)
     if match:
-        return EveryK(int(match.group(1)))
-    return POLICIES.get(name)(**params)
+        return EveryK(int(match.group(1)), space=space)
+    return POLICIES.get(name)(space=space, **params)

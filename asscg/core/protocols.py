@@ -4,17 +4,21 @@ The gate only assumes a fast branch, an optional slow branch and a cached guidan
 that crosses the boundary between an adapter and the core is a frozen dataclass that validates itself in
 ``__post_init__`` and names the offending adapter and field in its error.
 
-Closed loop (``ClosedLoopBenchmark`` + ``ClosedLoopAdapter``), per frame t:
+Closed loop (``ClosedLoopBenchmark`` + ``ClosedLoopAdapter``), per frame t (``asscg.core.stepper``):
 
 1. ``tokens = adapter.encode(obs)`` -- the fast planner's encoder output, shared by the gate and the fast decoder;
-2. ``cues = adapter.cues(obs, tokens)`` -- optional extra gate inputs and scalar signals;
-3. the gate proposes an action; the guidance buffer resolves it (frame 0 is forced to QUERY);
-4. on QUERY only: ``guidance = adapter.query_slow(obs, tokens)`` (expensive; skipped on CACHE/DROP);
-5. ``plan = adapter.plan_fast(obs, tokens, latent_or_None)`` -- ``None`` is the null vector (DROP);
+2. ``cues = adapter.cues(obs, tokens, buffered)`` -- optional extra gate inputs and scalar signals;
+3. the gate proposes an action; the guidance buffer resolves it with the action space's rules;
+4. on the costly action only: ``guidance = adapter.query_slow(obs, tokens)`` (expensive);
+5. ``plan = adapter.plan_fast(obs, tokens, buffered_or_None)`` -- ``None`` is the null vector (DROP);
 6. ``outcome = benchmark.step(plan)``; after the last frame ``benchmark.score(episode)``.
 
 One shot (``OneShotBenchmark`` + ``OneShotAdapter``), per scene: the fast branch always runs (it feeds the
-gate); the slow branch runs only when the gate picks it; the chosen trajectory is scored once.
+gate); the slow branch runs only when the gate picks it; the chosen trajectory is scored once. The core runs a
+one-shot pair as an episode of one frame (``asscg.core.oneshot``), so one pipeline serves both.
+
+A :class:`Suite` bundles a benchmark with its action space, its default adapter, reference planners, extra
+policies, runtime defaults, an optional *prepare* stage and the :class:`Capability` values it declares.
 
 Latency is measured in one place, the runner, with ``time.perf_counter``, including failed calls.
 """
@@ -22,9 +26,12 @@ Latency is measured in one place, the runner, with ``time.perf_counter``, includ
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Protocol, Sequence, runtime_checkable
+from enum import Enum
+from typing import Any, Callable, Mapping, Protocol, Sequence, runtime_checkable
 
 import numpy as np
+
+from .actions import ActionSpace
 
 
 class ContractError(ValueError):
@@ -78,11 +85,14 @@ class SceneTokens:
         tokens: [N, D] float32 token features.
         mask: [N] bool, True where a token is valid. At least one token must be valid.
         source: adapter name, used in error messages.
+        payload: the encoder's own intermediate results (opaque to the core), handed back to ``cues`` and
+            ``plan_fast`` with the tokens, so the adapter keeps no hidden per-frame state between the calls.
     """
 
     tokens: np.ndarray
     mask: np.ndarray
     source: str = ""
+    payload: Any = None
 
     def __post_init__(self):
         tokens = _check_array(self.tokens, name="SceneTokens.tokens", source=self.source, ndim=2)
@@ -103,21 +113,49 @@ class Guidance:
 
     Attributes:
         latent: [G] float32 guidance latent (fixed size per adapter).
-        intent: optional human-readable intent ("keep lane, slow to 5 m/s").
-        compute_s: the slow planner's own measured compute time [s] (the runner measures wall time separately).
+        intent: optional human-readable intent ("keep lane, slow to 5 m/s"); recorded per frame.
+        compute_s: the slow planner's own measured compute time [s] (the runner measures wall time separately);
+            recorded per frame.
         source: adapter name, used in error messages.
+        payload: the adapter's own decision object (opaque to the core); it travels with the latent through the
+            buffer and comes back in :class:`BufferedGuidance`, so an adapter never has to rebuild it.
     """
 
     latent: np.ndarray
     intent: str = ""
     compute_s: float = 0.0
     source: str = ""
+    payload: Any = None
 
     def __post_init__(self):
         latent = _check_array(self.latent, name="Guidance.latent", source=self.source, ndim=1)
         object.__setattr__(self, "latent", latent)
         if not np.isfinite(self.compute_s) or self.compute_s < 0:
             raise ContractError(f"{self.source or 'adapter'}: Guidance.compute_s must be finite and >= 0")
+
+
+@dataclass(frozen=True)
+class BufferedGuidance:
+    """Guidance as the fast planner receives it from the buffer: the :class:`Guidance` of one query, with where
+    it came from. ``plan_fast`` gets this or ``None`` (the null vector: DROP, or no guidance yet).
+
+    Attributes:
+        latent: [G] the guidance latent.
+        issued_at: frame the query was issued at (when the guidance described the scene).
+        age: frames since ``issued_at`` at the frame of use (0 = fresh).
+        payload: the adapter's own object from ``Guidance.payload``.
+        intent: the readable intent from ``Guidance.intent``.
+    """
+
+    latent: np.ndarray
+    issued_at: int
+    age: int
+    payload: Any = None
+    intent: str = ""
+
+    @property
+    def fresh(self) -> bool:
+        return self.age == 0
 
 
 @dataclass(frozen=True)
@@ -291,14 +329,15 @@ class ClosedLoopAdapter(Protocol):
     def encode(self, observation: Any) -> SceneTokens:
         """The fast planner's encoder; runs once per frame and is shared by the gate and the fast decoder."""
 
-    def cues(self, observation: Any, tokens: SceneTokens) -> GateCues:
-        """Extra gate inputs at this frame (before the gate decides)."""
+    def cues(self, observation: Any, tokens: SceneTokens, guidance: BufferedGuidance | None) -> GateCues:
+        """Extra gate inputs at this frame, before the gate decides: a pure function of the observation, this
+        frame's tokens and the guidance now in the buffer (``None`` when empty)."""
 
     def query_slow(self, observation: Any, tokens: SceneTokens) -> Guidance:
         """Run the slow planner. Expensive: called only on QUERY frames."""
 
-    def plan_fast(self, observation: Any, tokens: SceneTokens, guidance: np.ndarray | None) -> Any:
-        """Run the fast decoder with the buffered guidance latent, or ``None`` for the null vector (DROP)."""
+    def plan_fast(self, observation: Any, tokens: SceneTokens, guidance: BufferedGuidance | None) -> Any:
+        """Run the fast decoder with the buffered guidance, or ``None`` for the null vector (DROP)."""
 
 
 @runtime_checkable
@@ -353,3 +392,101 @@ class OneShotBenchmark(Protocol):
     def load(self, scenario: Scenario) -> Any: ...
 
     def score(self, scene: Any, trajectory: Any) -> ScoreBreakdown: ...
+
+
+@runtime_checkable
+class PrivilegedWorld(Protocol):
+    """Capability ``PRIVILEGED_STATE``: the benchmark exposes its internal state to privileged (oracle) rows."""
+
+    def privileged_state(self) -> Any: ...
+
+
+@runtime_checkable
+class Forkable(Protocol):
+    """Capability ``FORK``: ``fork()`` returns an independent copy that continues from the same state (the
+    benchmark's world, the adapter's per-episode state), for re-simulation from any frame."""
+
+    def fork(self) -> Any: ...
+
+
+@runtime_checkable
+class EpisodeExporter(Protocol):
+    """Capability ``SAVE_EPISODE``: the benchmark writes the episode it just ran (per-frame states) to a folder."""
+
+    def save_episode(self, episode: Any, out_dir: str) -> Any: ...
+
+
+class Capability(str, Enum):
+    """What a suite declares it can do beyond the contract (checked by the contract tests, never probed)."""
+
+    PRIVILEGED_STATE = "privileged_state"  # benchmark is a PrivilegedWorld
+    FORK = "fork"  # benchmark and default adapter are Forkable
+    SAVE_EPISODE = "save_episode"  # benchmark is an EpisodeExporter
+
+
+class SuiteKind(str, Enum):
+    CLOSED_LOOP = "closed_loop"
+    ONE_SHOT = "one_shot"
+
+
+@dataclass(frozen=True)
+class SuiteSplits:
+    """Default split names: training (SFT labels, behaviour rollouts), validation, and the test split."""
+
+    train: str = "train"
+    val: str = "val"
+    test: str = "test"
+
+
+@dataclass(frozen=True)
+class Suite:
+    """What an evaluation needs of one benchmark; built by a :class:`asscg.core.suite.SuiteFactory`.
+
+    Attributes:
+        name: the registry name.
+        kind: closed loop or one shot (informational: the core reads ``space``; a one-shot suite's benchmark is
+            already wrapped as one-frame episodes, ``asscg.core.oneshot``).
+        space: the gate's action space.
+        benchmark: a ``ClosedLoopBenchmark``.
+        make_adapter: ``(**adapter_options) -> adapter``, the suite's own fast-slow adapter.
+        planners: reference planner name -> ``() -> (adapter, privileged)`` (run alone with the ``never`` row).
+        extra_policies: row name -> policy factory ``(runtime: RuntimeConfig, **params) -> GatePolicy``, e.g. a
+            privileged optimum (it may read the runtime's reuse age).
+        policy_params: row name -> default parameters of core rows (e.g. thresholds of a trigger, calibrated to
+            the adapter's signal scale).
+        runtime_defaults: keyword defaults for ``RuntimeConfig`` (e.g. ``max_reuse_age``).
+        capabilities: what the benchmark and default adapter can do beyond the contract.
+        prepare: optional stage run first in a run folder, ``prepare(out_dir: Path) -> adapter options`` (e.g.
+            train the one-shot branches and return where they are); it must skip work already done. The options
+            it returns are merged under ``benchmark.adapter_options`` and recorded in the run's config.
+        splits: default split names.
+    """
+
+    name: str
+    kind: SuiteKind
+    space: ActionSpace
+    benchmark: Any
+    make_adapter: Callable[..., Any]
+    planners: Mapping[str, Callable[[], tuple[Any, bool]]] = field(default_factory=dict)
+    extra_policies: Mapping[str, Callable[..., Any]] = field(default_factory=dict)
+    policy_params: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    runtime_defaults: Mapping[str, Any] = field(default_factory=dict)
+    capabilities: frozenset = frozenset()
+    prepare: Callable[[Any], None] | None = None
+    splits: SuiteSplits = SuiteSplits()
+
+    def __post_init__(self):
+        if not isinstance(self.space, ActionSpace):
+            raise ContractError(f"suite {self.name!r}: space must be an ActionSpace, got {self.space!r}")
+        caps = frozenset(Capability(c) for c in self.capabilities)
+        object.__setattr__(self, "capabilities", caps)
+        object.__setattr__(self, "kind", SuiteKind(self.kind))
+
+    def has(self, capability: Capability) -> bool:
+        return capability in self.capabilities
+
+    def require(self, capability: Capability, why: str) -> None:
+        """Raise a ContractError naming the suite when it does not declare ``capability``."""
+        if capability not in self.capabilities:
+            raise ContractError(f"{why} needs suite {self.name!r} to declare the {capability.value!r} capability; "
+                                f"it declares: {sorted(c.value for c in self.capabilities) or 'none'}")

@@ -22,11 +22,16 @@ class FrameRecord:
         frame: frame index t.
         proposed: the gate's proposed action id.
         action: the applied action id after the buffer's rules (QUERY/CACHE/DROP, or FAST/SLOW one-shot).
-        forced: why ``action`` differs from ``proposed`` ("" if it does not; "empty_buffer", "max_reuse_age").
-        used: the guidance the fast planner actually saw: "fresh", "cache", "drop" (QCD) or the branch name.
+        forced: why ``action`` differs from ``proposed`` ("" if it does not; "empty_buffer", "max_reuse_age",
+            "slow_pending").
+        used: the guidance the fast planner actually saw: "fresh", "cache" or "drop" (one shot: "fresh" = the slow
+            branch's output, "drop" = the fast branch alone).
         guidance_age: age [frames] of the guidance used (-1 when none was used).
         slow_error: "" or the reason a slow call failed ("timeout", "ValueError: ...") -- the frame fell back.
-        slow_pending: True when a QUERY was proposed while an asynchronous query was still in flight.
+        slow_pending: True when a query was wanted while an asynchronous one was still in flight (none was issued:
+            ``action`` is the fallback, ``forced`` is "slow_pending").
+        intent, slow_compute_s: ``Guidance.intent`` and ``Guidance.compute_s`` [s] of the guidance that landed in
+            this frame ("" / 0 when none did).
         log_prob, probs, h_norm, temperature, epsilon: behaviour-policy record (0 / empty for fixed policies).
         encode_s, gate_s, slow_s, fast_s, step_s: measured times [s] of encoder, gate, slow call, fast decoder,
             world step. ``frame_s`` is the control loop's wall time for the frame (what a deployment waits).
@@ -43,6 +48,8 @@ class FrameRecord:
     guidance_age: int = -1
     slow_error: str = ""
     slow_pending: bool = False
+    intent: str = ""
+    slow_compute_s: float = 0.0
     log_prob: float = 0.0
     probs: tuple[float, ...] = ()
     h_norm: float = 0.0

@@ -5,8 +5,10 @@ not registered may also be
 
 * a dotted path ``package.module:attr`` (or ``package.module.attr``), imported on demand;
 * a file path ``path/to/file.py:attr``, loaded on demand (for plug-ins kept outside any package);
-* an alias listed in a plug-ins file (YAML mapping ``kind -> {name: spec}``), by default ``configs/plugins.yaml``
-  relative to the working directory, or the file named by the ``ASSCG_PLUGINS`` environment variable.
+* an alias listed in a plug-ins file (YAML mapping ``kind -> {name: spec}``): the file named by the
+  ``ASSCG_PLUGINS`` environment variable, else ``configs/plugins.yaml`` of the working directory, else that of
+  the repository asscg was installed from. Relative ``file.py`` paths in it are read from the file's folder, so
+  aliases work from any working directory.
 
 Built-in entries live in modules that are imported lazily on the first lookup, so heavy adapters cost nothing
 until they are used.
@@ -27,6 +29,14 @@ T = TypeVar("T")
 
 PLUGINS_ENV = "ASSCG_PLUGINS"
 DEFAULT_PLUGINS_FILE = Path("configs") / "plugins.yaml"
+_REPO_PLUGINS_FILE = Path(__file__).resolve().parents[2] / DEFAULT_PLUGINS_FILE
+
+
+def plugins_file() -> Path:
+    """The plug-ins file in force (it may not exist)."""
+    if os.environ.get(PLUGINS_ENV):
+        return Path(os.environ[PLUGINS_ENV])
+    return DEFAULT_PLUGINS_FILE if DEFAULT_PLUGINS_FILE.is_file() else _REPO_PLUGINS_FILE
 
 
 class RegistryError(KeyError):
@@ -68,8 +78,16 @@ def import_spec(spec: str) -> Any:
         raise RegistryError(f"plug-in {spec!r}: module {target!r} has no attribute {attr!r}") from None
 
 
+def _anchored(spec: str, folder: Path) -> str:
+    """A ``file.py:attr`` spec with a relative path, made absolute against ``folder``."""
+    target, sep, attr = spec.rpartition(":")
+    if sep and target.endswith(".py") and not Path(target).is_absolute():
+        return f"{(folder / target).resolve()}:{attr}"
+    return spec
+
+
 def _plugin_aliases(kind: str) -> dict[str, str]:
-    path = Path(os.environ.get(PLUGINS_ENV, DEFAULT_PLUGINS_FILE))
+    path = plugins_file()
     if not path.is_file():
         return {}
     try:
@@ -78,7 +96,7 @@ def _plugin_aliases(kind: str) -> dict[str, str]:
         raise RegistryError(f"plug-ins file {path} is not valid YAML: {exc}") from exc
     if not isinstance(data, dict) or not isinstance(data.get(kind, {}), dict):
         raise RegistryError(f"plug-ins file {path}: expected a mapping kind -> {{name: spec}}, field {kind!r}")
-    return {str(k): str(v) for k, v in (data.get(kind) or {}).items()}
+    return {str(k): _anchored(str(v), path.resolve().parent) for k, v in (data.get(kind) or {}).items()}
 
 
 class Registry(Generic[T]):
@@ -117,6 +135,11 @@ class Registry(Generic[T]):
         if name in self._entries and self._entries[name] is not obj:
             raise RegistryError(f"{self.kind}: {name!r} is already registered (by {self._entries[name]!r})")
         self._entries[name] = obj
+
+    def registered(self) -> dict[str, T]:
+        """The entries registered in code (built-ins and anything imported so far), without plug-in aliases."""
+        self._load_builtins()
+        return dict(self._entries)
 
     def names(self) -> list[str]:
         self._load_builtins()

@@ -26,9 +26,11 @@ def _mean(values: Iterable[float]) -> float:
     return float(np.mean(values)) if values else float("nan")
 
 
-def aggregate(policy: str, episodes: Sequence[EpisodeRecord], action_names: Sequence[str],
+def aggregate(policy: str, episodes: Sequence[EpisodeRecord], action_names: Sequence[str], costly: int,
               *, privileged: bool = False, learned: bool = False) -> dict[str, Any]:
-    """One result row from the episodes of one policy (possibly several seeds, grouped by ``ep.seed``)."""
+    """One result row from the episodes of one policy (possibly several seeds, grouped by ``ep.seed``).
+
+    ``costly``: the action space's costly action id (its rate is ``query_rate``)."""
     if not episodes:
         raise ValueError(f"no episodes for policy {policy!r}")
     by_seed: dict[int, list[EpisodeRecord]] = defaultdict(list)
@@ -39,8 +41,7 @@ def aggregate(policy: str, episodes: Sequence[EpisodeRecord], action_names: Sequ
     actions = np.array([f.action for f in frames if f.action >= 0], dtype=int)
     counts = np.bincount(actions, minlength=len(action_names)) if actions.size else np.zeros(len(action_names))
     n_frames = max(int(counts.sum()), 1)
-    slow_idx = 0 if len(action_names) == 3 else 1  # QUERY in QCD, SLOW in the binary space
-    n_slow = int(counts[slow_idx])
+    n_slow = int(counts[costly])
     comps: dict[str, list[float]] = defaultdict(list)
     for ep in episodes:
         for k, v in ep.result.components.items():

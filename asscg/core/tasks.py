@@ -11,16 +11,17 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any, Mapping
 
-from .actions import ACTION_SPACES, action_space
+from .actions import ACTION_SPACES, ActionSpace, action_space
 from .checkpoint import load_checkpoint, read_checkpoint_meta, save_checkpoint
 from .gate import GateConfig, GateNetwork
 from .policies import LearnedGate, make_policy
-from .protocols import Scenario
+from .protocols import Capability, Scenario, Suite
 from .records import EpisodeArrays, EpisodeRecord
-from .runner import episode_arrays, run_episode, run_episodes_lockstep, run_scene
+from .runner import episode_arrays, run_episodes_lockstep
 from .runtime import RuntimeConfig
 from .sampling import BehaviourConfig
-from .suite import make_suite
+from .stepper import EpisodeStepper, run_stepper
+from .suite import make_adapter, make_suite
 
 
 @dataclass(frozen=True)
@@ -48,10 +49,24 @@ class PolicySpec:
 
 
 @dataclass(frozen=True)
+class SuiteRef:
+    """A suite and adapter by plain data: what a worker rebuilds them from (``asscg.core.suite``)."""
+
+    name: str
+    options: Mapping[str, Any] = field(default_factory=dict)
+    adapter: str | None = None
+    adapter_options: Mapping[str, Any] = field(default_factory=dict)
+
+    def suite(self):
+        return make_suite(self.name, self.options)
+
+    def adapter_and_privileged(self):
+        return make_adapter(self.name, self.options, self.adapter, self.adapter_options)
+
+
+@dataclass(frozen=True)
 class EpisodeTask:
-    suite: str
-    suite_options: Mapping[str, Any]
-    adapter: str | None
+    suite: SuiteRef
     policy: PolicySpec
     scenario: Scenario
     seed: int
@@ -67,9 +82,7 @@ class GroupTask:
     """Several rollouts of one scene with one learned policy, stepped in lockstep (one batched gate call per
     frame). ``seeds[i]`` / ``rollouts[i]`` belong to rollout i; other fields as in ``EpisodeTask``."""
 
-    suite: str
-    suite_options: Mapping[str, Any]
-    adapter: str | None
+    suite: SuiteRef
     policy: PolicySpec
     scenario: Scenario
     seeds: tuple[int, ...]
@@ -81,11 +94,13 @@ class GroupTask:
 
 # -- gate checkpoints ---------------------------------------------------------------------------------------
 
-def gate_meta(model: GateNetwork, space: str, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    return {**model.describe(), "action_space": space, "gate_config": model.config_dict(), **(extra or {})}
+def gate_meta(model: GateNetwork, space: ActionSpace | str, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    name = space.name if isinstance(space, ActionSpace) else action_space(space).name
+    return {**model.describe(), "action_space": name, "gate_config": model.config_dict(), **(extra or {})}
 
 
-def save_gate(stem: str | Path, model: GateNetwork, space: str, extra: Mapping[str, Any] | None = None) -> Path:
+def save_gate(stem: str | Path, model: GateNetwork, space: ActionSpace | str,
+              extra: Mapping[str, Any] | None = None) -> Path:
     """Save a gate with everything needed to rebuild and check it."""
     return save_checkpoint(stem, model, gate_meta(model, space, extra))
 
@@ -98,7 +113,7 @@ def load_gate(stem: str | Path, *, expected: Mapping[str, Any] | None = None) ->
         raise ValueError(f"checkpoint {stem}: unknown action_space {space!r}")
     cfg = GateConfig(**meta["gate_config"])
     model = GateNetwork(cfg, int(meta["token_dim"]), int(meta["guidance_dim"]), int(meta["cue_dim"]),
-                        len(action_space(space)))
+                        action_space(space).n)
     load_checkpoint(stem, model, {**model.describe(), "action_space": space, **(expected or {})})
     return model.eval(), meta
 
@@ -110,44 +125,54 @@ def _cached_gate(stem: str) -> GateNetwork:
 
 # -- the worker ---------------------------------------------------------------------------------------------
 
-def build_policy(spec: PolicySpec, suite: Any, salt: int = 3):
+def build_policy(spec: PolicySpec, suite: Suite, salt: int = 3, runtime: RuntimeConfig | None = None):
+    """The gate policy a spec names, for the suite's action space (``runtime``: what suite extras may read)."""
     if spec.kind == "fixed":
         params = {**suite.policy_params.get(spec.name, {}), **spec.params}
-        return make_policy(spec.name, **params)
+        return make_policy(spec.name, space=suite.space, **params)
     if spec.kind == "extra":
         if spec.name not in suite.extra_policies:
             raise KeyError(f"suite {suite.name!r} has no policy {spec.name!r}; it has {sorted(suite.extra_policies)}")
-        return suite.extra_policies[spec.name](**spec.params)
+        return suite.extra_policies[spec.name](runtime or runtime_of(suite, {}), **spec.params)
     if spec.kind == "learned":
         model = _cached_gate(spec.checkpoint)
-        gate = LearnedGate(model, spec.name, sample=spec.sample, behaviour=BehaviourConfig(**spec.behaviour),
-                           allowed_actions=spec.allowed_actions, salt=salt,
-                           force_query_on_empty=getattr(suite, "kind", "closed_loop") == "closed_loop")
-        return gate
+        return LearnedGate(model, spec.name, sample=spec.sample, behaviour=BehaviourConfig(**spec.behaviour),
+                           allowed_actions=spec.allowed_actions, salt=salt, space=suite.space)
     raise ValueError(f"unknown policy kind {spec.kind!r}; expected fixed, extra or learned")
 
 
-def run_task(task: EpisodeTask) -> EpisodeRecord | tuple[EpisodeRecord, EpisodeArrays]:
-    """Run one episode task. With ``keep_features`` returns the record (features stripped) and its arrays."""
-    suite = make_suite(task.suite, task.suite_options, task.adapter)
-    policy = build_policy(task.policy, suite, task.salt)
-    if getattr(suite, "kind", "closed_loop") == "one_shot":
-        ep = run_scene(suite.benchmark, suite.adapter, policy, task.scenario, seed=task.seed, rollout=task.rollout,
-                       keep_features=task.keep_features)
-        arrays = EpisodeArrays.from_record(ep, potentials=[0.0, ep.score / 100.0]) if task.keep_features else None
-    else:
-        runtime = RuntimeConfig(**{**suite.runtime_defaults, **task.runtime})
-        ep = run_episode(suite.benchmark, suite.adapter, policy, task.scenario, seed=task.seed,
-                         rollout=task.rollout, runtime=runtime, keep_features=task.keep_features)
-        if task.save_episodes:
-            if not hasattr(suite.benchmark, "save_episode"):
-                raise ValueError(f"benchmark {task.suite!r} cannot save episodes (no save_episode method)")
-            suite.benchmark.save_episode(ep, task.save_episodes)  # the world of this process holds the states
-        arrays = episode_arrays(suite.benchmark, ep) if task.keep_features and not ep.failed else None
-    if not task.keep_features:
-        return ep
+def _strip(ep: EpisodeRecord) -> None:
     for f in ep.frames:  # the arrays hold the features; keep the record light for pickling
         f.tokens = f.mask = f.buffer_latent = f.cues = None
+
+
+def runtime_of(suite: Suite, overrides: Mapping[str, Any]) -> RuntimeConfig:
+    """The suite's runtime defaults under the run's explicit settings."""
+    return RuntimeConfig(**{**suite.runtime_defaults, **overrides})
+
+
+def _stepper(suite: Suite, benchmark, adapter, policy, task, seed: int, rollout: int) -> EpisodeStepper:
+    if policy.privileged:
+        suite.require(Capability.PRIVILEGED_STATE, f"the privileged row {policy.name!r}")
+    runtime = runtime_of(suite, task.runtime)
+    return EpisodeStepper(benchmark, adapter, task.scenario, space=suite.space, policy_name=policy.name, seed=seed,
+                          rollout=rollout, runtime=runtime, keep_features=task.keep_features,
+                          privileged=policy.privileged, forkable=suite.has(Capability.FORK))
+
+
+def run_task(task: EpisodeTask) -> EpisodeRecord | tuple[EpisodeRecord, EpisodeArrays | None]:
+    """Run one episode task. With ``keep_features`` returns the record (features stripped) and its arrays."""
+    suite = task.suite.suite()
+    adapter, _ = task.suite.adapter_and_privileged()
+    policy = build_policy(task.policy, suite, task.salt, runtime_of(suite, task.runtime))
+    ep = run_stepper(_stepper(suite, suite.benchmark, adapter, policy, task, task.seed, task.rollout).start(), policy)
+    if task.save_episodes:
+        suite.require(Capability.SAVE_EPISODE, "eval.save_episodes")
+        suite.benchmark.save_episode(ep, task.save_episodes)  # the world of this process holds the states
+    if not task.keep_features:
+        return ep
+    arrays = episode_arrays(suite.benchmark, ep) if not ep.failed else None
+    _strip(ep)
     return ep, arrays
 
 
@@ -155,25 +180,25 @@ def run_group_task(task: GroupTask) -> list:
     """Run a ``GroupTask``: each rollout gets its own deep copy of the suite's (benchmark, adapter)."""
     import copy
 
-    suite = make_suite(task.suite, task.suite_options, task.adapter)
-    if task.policy.kind != "learned" or getattr(suite, "kind", "closed_loop") != "closed_loop":
-        raise ValueError("group tasks run a learned gate on a closed-loop suite")
-    policy = build_policy(task.policy, suite, task.salt)
-    runtime = RuntimeConfig(**{**suite.runtime_defaults, **task.runtime})
-    worlds = [copy.deepcopy((suite.benchmark, suite.adapter)) for _ in task.seeds]
+    suite = task.suite.suite()
+    adapter, _ = task.suite.adapter_and_privileged()
+    if task.policy.kind != "learned":
+        raise ValueError("group tasks run a learned gate")
+    runtime = runtime_of(suite, task.runtime)
+    policy = build_policy(task.policy, suite, task.salt, runtime)
+    worlds = [copy.deepcopy((suite.benchmark, adapter)) for _ in task.seeds]
     eps = run_episodes_lockstep(worlds, policy, task.scenario, seeds=task.seeds, rollouts=task.rollouts,
-                                runtime=runtime, keep_features=task.keep_features)
+                                space=suite.space, runtime=runtime, keep_features=task.keep_features)
     out = []
     for ep, (bench, _) in zip(eps, worlds):
         if not task.keep_features:
             out.append(ep)
             continue
         arrays = episode_arrays(bench, ep) if not ep.failed else None
-        for f in ep.frames:
-            f.tokens = f.mask = f.buffer_latent = f.cues = None
+        _strip(ep)
         out.append((ep, arrays))
     return out
 
 
-__all__ = ["PolicySpec", "EpisodeTask", "GroupTask", "run_task", "run_group_task", "save_gate", "load_gate",
-           "build_policy"]
+__all__ = ["PolicySpec", "SuiteRef", "EpisodeTask", "GroupTask", "run_task", "run_group_task", "save_gate",
+           "load_gate", "build_policy"]

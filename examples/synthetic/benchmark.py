@@ -2,7 +2,9 @@
 
 It exercises the whole adapter contract cheaply and proves that the training code works before any driving
 world exists. Register it with the alias in ``configs/plugins.yaml`` (``benchmarks: synthetic: ...``) or by
-path: ``--benchmark examples/synthetic/benchmark.py:SyntheticSuite``.
+path: ``--benchmark examples/synthetic/benchmark.py:SyntheticSuite``. ``SyntheticSuite`` is a ``SuiteFactory``:
+typed options (``SyntheticOptions``) in, a ``Suite`` (benchmark, adapter factory, action space, the privileged
+optimum row) out.
 
 The world is a finite-horizon MDP whose state the gate can read (noisily) from the scene tokens:
 
@@ -24,13 +26,16 @@ true state, never the future) plays that policy, so the ``optimum`` row is the b
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from asscg.core.actions import QCD
+from asscg.core.actions import QCD, QCD_SPACE
 from asscg.core.protocols import (
+    BufferedGuidance,
+    Capability,
     Decision,
     EpisodeContext,
     GateCues,
@@ -41,7 +46,10 @@ from asscg.core.protocols import (
     ScoreBreakdown,
     ShapingTerms,
     StepOutcome,
+    Suite,
+    SuiteKind,
 )
+from asscg.core.suite import AdapterEntry, SuiteFactory
 
 Z_DIM, G_DIM, TOKEN_DIM, N_TOKENS = 4, 8, 8, 4
 GENERATOR_VERSION = 1
@@ -174,8 +182,9 @@ class SyntheticBenchmark:
     def _observe(self) -> "SyntheticObservation":
         pr, t = self._process, self._t
         slow_view = pr.wrong_z[t] if pr.glitch[t] else pr.z[t]
+        prev = None if t == 0 else pr.tokens[t - 1] * pr.mask[t - 1][:, None]
         return SyntheticObservation(t, pr.tokens[t], pr.mask[t], slow_view.astype(np.float32),
-                                    self._scenario.scene_id)
+                                    self._scenario.scene_id, prev)
 
     def guidance_value(self, written_at: int, t: int, glitched: bool, jumped: bool) -> float:
         """Per-frame value at t of guidance queried at ``written_at`` (0 if hallucinated or the regime jumped)."""
@@ -297,6 +306,7 @@ class SyntheticObservation:
     mask: np.ndarray
     slow_view: np.ndarray  # what the slow planner perceives (wrong during a glitch); the gate never sees it
     scene_id: str
+    prev_tokens: np.ndarray | None = None  # the previous frame's masked tokens (None at frame 0)
 
 
 @dataclass(frozen=True)
@@ -325,24 +335,22 @@ class SyntheticAdapter:
     def __init__(self, benchmark: SyntheticBenchmark):
         self.bench = benchmark
         self.pinv_token = np.linalg.pinv(benchmark.W_token)
-        self.reset(None)
 
     def reset(self, scenario: Scenario | None) -> None:
-        self._prev_tokens: np.ndarray | None = None
-        self._last_estimate: np.ndarray | None = None
+        pass  # the adapter keeps no per-episode state: cues and plans are functions of what they are handed
 
     def encode(self, obs: SyntheticObservation) -> SceneTokens:
         return SceneTokens(obs.tokens, obs.mask, self.name)
 
-    def cues(self, obs: SyntheticObservation, tokens: SceneTokens) -> GateCues:
+    def cues(self, obs: SyntheticObservation, tokens: SceneTokens, guidance: BufferedGuidance | None) -> GateCues:
         # Hand-designed triggers' inputs: scene change rate (difficulty) and disagreement between the fast
-        # planner's own regime reading and the guidance it used last frame (uncertainty). Both are imperfect:
-        # distractor bursts look like change, and a hallucinated guidance keeps the disagreement high.
+        # planner's own regime reading and the buffered guidance (uncertainty). Both are imperfect: distractor
+        # bursts look like change, and a hallucinated guidance keeps the disagreement high.
         x = obs.tokens * obs.mask[:, None]
-        difficulty = 0.0 if self._prev_tokens is None else float(np.abs(x - self._prev_tokens).mean())
-        self._prev_tokens = x
+        difficulty = 0.0 if obs.prev_tokens is None else float(np.abs(x - obs.prev_tokens).mean())
         own = self.pinv_token @ obs.tokens[0].astype(np.float64)
-        uncertainty = 1.0 if self._last_estimate is None else float(np.linalg.norm(own - self._last_estimate))
+        estimate = None if guidance is None else self.bench._estimate(guidance.latent)
+        uncertainty = 1.0 if estimate is None else float(np.linalg.norm(own - estimate))
         return GateCues(signals={"difficulty": difficulty, "uncertainty": uncertainty}, source=self.name)
 
     def query_slow(self, obs: SyntheticObservation, tokens: SceneTokens) -> Guidance:
@@ -357,12 +365,11 @@ class SyntheticAdapter:
         return Guidance(latent, f"regime {np.round(obs.slow_view, 2).tolist()}",
                         time.perf_counter() - t0, self.name)
 
-    def plan_fast(self, obs: SyntheticObservation, tokens: SceneTokens, guidance: np.ndarray | None) -> SyntheticPlan:
+    def plan_fast(self, obs: SyntheticObservation, tokens: SceneTokens,
+                  guidance: BufferedGuidance | None) -> SyntheticPlan:
         if guidance is None:
             return SyntheticPlan(None, -1)
-        estimate = self.bench._estimate(guidance)
-        self._last_estimate = estimate
-        return SyntheticPlan(estimate, _latent_key(guidance))
+        return SyntheticPlan(self.bench._estimate(guidance.latent), _latent_key(guidance.latent))
 
 
 class OptimumPolicy:
@@ -402,22 +409,43 @@ class OptimumPolicy:
         return Decision(action)
 
 
-class SyntheticSuite:
+@dataclass(frozen=True)
+class SyntheticOptions(WorldParams):
+    """``benchmark.options`` of the synthetic suite: the world constants plus the scenes per split."""
+
+    n_train: int = 120
+    n_val: int = 40
+    n_test: int = 80
+
+    def __post_init__(self):
+        for name in ("n_train", "n_val", "n_test", "n_frames"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+
+def build_suite(options: SyntheticOptions) -> Suite:
     """The registry entry: benchmark + adapter + the privileged optimum policy."""
+    world = WorldParams(**{f.name: getattr(options, f.name) for f in dataclasses.fields(WorldParams)})
+    bench = SyntheticBenchmark(world, options.n_train, options.n_val, options.n_test)
+    return Suite(
+        name="synthetic", kind=SuiteKind.CLOSED_LOOP, space=QCD_SPACE, benchmark=bench,
+        make_adapter=lambda: SyntheticAdapter(bench),
+        # The optimum plays under the run's reuse-age limit, like every other row.
+        extra_policies={"optimum": lambda runtime, **kw: OptimumPolicy(runtime.max_reuse_age, **kw)},
+        policy_params={"difficulty": {"threshold": 0.45}, "uncertainty": {"threshold": 0.3}},
+        capabilities=frozenset({Capability.PRIVILEGED_STATE}),
+    )
 
-    kind = "closed_loop"
 
-    def __init__(self, n_train: int = 120, n_val: int = 40, n_test: int = 80, **world):
-        self.name = "synthetic"
-        self.benchmark = SyntheticBenchmark(WorldParams(**world), n_train, n_val, n_test)
-        self.adapter = SyntheticAdapter(self.benchmark)
-        self.extra_policies = {"optimum": OptimumPolicy}
-        self.reference_scores = {"optimum_expected": self.expected_optimum}
-        self.policy_params = {"difficulty": {"threshold": 0.45}, "uncertainty": {"threshold": 0.3}}
-        self.runtime_defaults: dict = {}
+def expected_optimum(bench: SyntheticBenchmark, split: str = "test", max_reuse_age: int | None = None) -> float:
+    """Exact optimal expected score of a split (mean over its scenes' types)."""
+    types = [s.scenario_type for s in bench.scenarios(split)]
+    per_type = {t: bench.expected_optimum(t, max_reuse_age) for t in set(types)}
+    return float(np.mean([per_type[t] for t in types]))
 
-    def expected_optimum(self, split: str = "test", max_reuse_age: int | None = None) -> float:
-        """Exact optimal expected score of a split (mean over its scenes' types)."""
-        types = [s.scenario_type for s in self.benchmark.scenarios(split)]
-        per_type = {t: self.benchmark.expected_optimum(t, max_reuse_age) for t in set(types)}
-        return float(np.mean([per_type[t] for t in types]))
+
+SyntheticSuite = SuiteFactory("synthetic", SyntheticOptions, build_suite,
+                              summary="closed loop, a finite MDP with an exactly computable optimum (examples/synthetic)",
+                              test_options={"n_train": 2, "n_val": 2, "n_test": 2, "n_frames": 12, "slow_work": 2})
+#: ``ADAPTERS`` entry (alias ``synthetic`` in configs/plugins.yaml): the suite's own adapter, by name.
+SyntheticAdapterEntry = AdapterEntry("synthetic", SyntheticAdapter, "decode the buffered regime latent")

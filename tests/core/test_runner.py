@@ -1,6 +1,7 @@
 """The episode loop: real skipping of slow calls, fallbacks, async/delayed landing, failures, determinism."""
 
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -15,7 +16,8 @@ from asscg.core.suite import make_suite
 
 @pytest.fixture(scope="module")
 def suite():
-    return make_suite("synthetic", {"n_train": 4, "n_val": 4, "n_test": 4, "n_frames": 30, "slow_work": 5})
+    s = make_suite("synthetic", {"n_train": 4, "n_val": 4, "n_test": 4, "n_frames": 30, "slow_work": 5})
+    return SimpleNamespace(benchmark=s.benchmark, adapter=s.make_adapter(), space=s.space)
 
 
 class CountingAdapter:
@@ -34,8 +36,8 @@ class CountingAdapter:
     def encode(self, obs):
         return self.inner.encode(obs)
 
-    def cues(self, obs, tokens):
-        return self.inner.cues(obs, tokens)
+    def cues(self, obs, tokens, guidance):
+        return self.inner.cues(obs, tokens, guidance)
 
     def query_slow(self, obs, tokens):
         self.calls.append(obs.frame)
@@ -79,7 +81,8 @@ def test_slow_runs_only_on_query(suite):
     assert all(f.slow_s > 0.0 for f in ep.frames if f.action == QCD.QUERY)
     assert [f.guidance_age for f in ep.frames[:6]] == [0, 1, 2, 3, 4, 0]
     never = run_episode(suite.benchmark, adapter, make_policy("never"), _scene(suite))
-    assert adapter.calls == [0] and never.frames[0].forced == "" and never.frames[1].used == "drop"
+    # never makes no slow call at all (the paper's All-Drop), not even at frame 0
+    assert adapter.calls == [] and never.frames[0].forced == "" and {f.used for f in never.frames} == {"drop"}
 
 
 def test_frame0_forced_and_cache_never_on_empty(suite):
@@ -126,7 +129,11 @@ def test_async_guidance_lands_when_done(suite):
     ep = run_episode(suite.benchmark, adapter, make_policy("always"), _scene(suite), runtime=RuntimeConfig(mode="async"))
     assert not ep.failed
     assert ep.frames[0].used == "drop"  # nothing has landed yet
-    assert any(f.slow_pending for f in ep.frames)  # queries proposed while one is in flight are not duplicated
+    pending = [f for f in ep.frames if f.slow_pending]
+    assert pending  # queries proposed while one is in flight are not duplicated ...
+    # ... nor counted or charged: the applied action is the fallback
+    assert all(f.action != QCD.QUERY and f.forced == "slow_pending" for f in pending)
+    assert sum(f.action == QCD.QUERY for f in ep.frames) == len(adapter.calls)
     assert len(adapter.calls) < 30 and any(f.used == "cache" for f in ep.frames)
     # The loop does not wait for the worker: frames are much shorter than the slow call.
     assert np.median([f.frame_s for f in ep.frames]) < 0.015

@@ -1,5 +1,7 @@
 """The synthetic benchmark: its exact optimum, its dynamics and its contract errors."""
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -7,12 +9,15 @@ from asscg.core.actions import QCD
 from asscg.core.policies import make_policy
 from asscg.core.protocols import Scenario
 from asscg.core.runner import run_episode
+from asscg.core.runtime import RuntimeConfig
 from asscg.core.suite import make_suite
 
 
 @pytest.fixture(scope="module")
 def suite():
-    return make_suite("synthetic", {"n_train": 8, "n_val": 8, "n_test": 24, "n_frames": 60, "slow_work": 2})
+    s = make_suite("synthetic", {"n_train": 8, "n_val": 8, "n_test": 24, "n_frames": 60, "slow_work": 2})
+    optimum = lambda: s.extra_policies["optimum"](RuntimeConfig())  # noqa: E731
+    return SimpleNamespace(benchmark=s.benchmark, adapter=s.make_adapter(), optimum=optimum)
 
 
 def _mod(suite):
@@ -27,7 +32,7 @@ def test_deterministic_world_optimum_is_exact(suite):
     try:
         scene = Scenario("still-0", "still", 7, "test")
         expected = suite.benchmark.expected_optimum("still")
-        ep = run_episode(suite.benchmark, suite.adapter, suite.extra_policies["optimum"](), scene)
+        ep = run_episode(suite.benchmark, suite.adapter, suite.optimum(), scene)
         assert not ep.failed, ep.result.reason
         assert ep.score == pytest.approx(expected, abs=1e-9)
         # No jumps or glitches: the optimum refreshes on a fixed rhythm set by decay vs switch cost.
@@ -39,9 +44,9 @@ def test_deterministic_world_optimum_is_exact(suite):
 
 def test_optimum_matches_its_expectation_and_beats_fixed_strides(suite):
     scenes = suite.benchmark.scenarios("test")
-    opt = np.mean([run_episode(suite.benchmark, suite.adapter, suite.extra_policies["optimum"](), s).score
+    opt = np.mean([run_episode(suite.benchmark, suite.adapter, suite.optimum(), s).score
                    for s in scenes])
-    assert abs(opt - suite.expected_optimum("test")) < 4.0  # 24 scenes of a stochastic world
+    assert abs(opt - _mod(suite).expected_optimum(suite.benchmark, "test")) < 4.0  # 24 scenes of a stochastic world
     for name in ("always", "every_3", "every_5", "every_10", "never", "first_then_cache"):
         fixed = np.mean([run_episode(suite.benchmark, suite.adapter, make_policy(name), s).score for s in scenes])
         assert opt > fixed + 3.0, name

@@ -18,7 +18,6 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..actions import QCD
 from ..gate_io import GateBatch
 from ..records import EpisodeArrays
 
@@ -93,15 +92,16 @@ class SFTStats:
     n_steps: int = 0
 
 
-def best_schedule_labels(episodes: Sequence[EpisodeArrays]) -> list[EpisodeArrays]:
-    """The label episode of each scene: the highest score, then fewer QUERY actions, then the policy name.
+def best_schedule_labels(episodes: Sequence[EpisodeArrays], cost_action: int = 0) -> list[EpisodeArrays]:
+    """The label episode of each scene: the highest score, then fewer costly actions (``cost_action``: the
+    action space's ``costly``, QUERY or SLOW), then the policy name.
 
     Returns one episode per ``scene_id``, sorted by scene id.
     """
     best: dict[str, EpisodeArrays] = {}
 
     def key(e: EpisodeArrays):
-        return (-e.score, int(np.sum(e.action == QCD.QUERY)), e.policy, e.episode_id)
+        return (-e.score, int(np.sum(e.action == cost_action)), e.policy, e.episode_id)
 
     for e in episodes:
         if e.scene_id not in best or key(e) < key(best[e.scene_id]):
