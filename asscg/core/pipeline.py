@@ -117,8 +117,10 @@ class EvalConfig:
         learned: learned rows to evaluate when their checkpoints exist ("sft", "sft_ppo", "sft_grpo").
         random_seeds: rollout seeds averaged for the random rows.
         max_per_type: use only the first N scenes of each type.
-        save_episodes: also write every evaluated episode's per-frame states to ``OUT/episodes/`` (benchmarks
-            that support it, e.g. nuplan_like).
+        planners: the suite's reference planners to add as rows (each run alone with ``never``).
+        save_episodes: also write every evaluated episode's per-frame states to ``OUT/episodes/`` (suites that
+            declare ``Capability.SAVE_EPISODE``, e.g. nuplan_like).
+        also_splits: further splits the demo evaluates after ``split``, into ``results_<split>.json``.
     """
 
     split: str | None = None
@@ -126,9 +128,11 @@ class EvalConfig:
                                  "every_50", "every_100", "first_then_cache", "random_uniform", "random_matched",
                                  "difficulty", "uncertainty")
     learned: tuple[str, ...] = ("sft", "sft_ppo", "sft_grpo")
+    planners: tuple[str, ...] = ()
     random_seeds: int = 3
     max_per_type: int | None = None
     save_episodes: bool = False
+    also_splits: tuple[str, ...] = ()
 
 
 @dataclass
@@ -371,9 +375,10 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         policies = list(e.policies) + [p for p in run.suite.extra_policies if p not in e.policies]
     policies = list(policies)
     learned = list(e.learned if learned is None else learned)
+    planners = list(e.planners if planners is None else planners)
     rows: list[dict[str, Any]] = []
     matched_ratio: list[float] | None = None
-    for name in planners or []:
+    for name in planners:
         adapter = f"planner:{name}"
         _, privileged = make_adapter(run.ref.name, run.ref.options, adapter)
         tasks = [run.task(PolicySpec("fixed", "never"), sc, seed=0, rollout=0, adapter=adapter, save=name)
@@ -417,7 +422,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
                              "one (e.g. always, never, every_5)")
         rows.append(aggregate(ORACLE, schedule_oracle(run, schedule_eps), run.action_names, run.space.costly,
                               privileged=True))
-    order = {name: i for i, name in enumerate(list(planners or []) + policies + learned)}
+    order = {name: i for i, name in enumerate(planners + policies + learned)}
     rows.sort(key=lambda r: order.get(r["policy"], len(order)))
     results = {"benchmark": run.cfg.benchmark.name, "split": split, "rows": rows}
     write_results(run.out / out_name, run.cfg.benchmark.name, split, rows,
@@ -430,7 +435,10 @@ def run_pipeline(cfg: PipelineConfig, out: str | Path) -> dict[str, Any]:
     run = Run(cfg, out)
     try:
         train_all(run)
-        return evaluate(run)
+        results = evaluate(run)
+        for split in cfg.eval.also_splits:
+            evaluate(run, split=split, out_name=f"results_{split}.json")
+        return results
     finally:
         run.close()
 
