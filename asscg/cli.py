@@ -277,7 +277,7 @@ def render(out: Path = typer.Option(..., "--out", "-o", help="output video (.gif
         seed_i = int(seed)
     except ValueError:
         _fail(f"--scene seed must be an integer, got {seed!r}")
-    from .adapters.nuplan_like.render import render_episode
+    from .adapters.nuplan_like.tools.render import render_episode
 
     path = render_episode(stype, seed_i, planner, out, n_frames=frames)
     typer.echo(f"wrote {path}")
@@ -293,8 +293,8 @@ def grid(out: Path = OUT_OPT, benchmark: str = typer.Option("nuplan_like", "--be
     """Fixed-schedule grid: every scene under every_K (K in 1,3,5,10,20,50,100), never, first_then_cache (resumes)."""
     if benchmark != "nuplan_like":
         _fail(f"grid supports nuplan_like for now, got {benchmark!r}")
-    from .adapters.nuplan_like.fast_train import split_scenes
-    from .adapters.nuplan_like.grid import print_summary, run_grid
+    from .adapters.nuplan_like.fastslow.training import split_scenes
+    from .adapters.nuplan_like.tools.grid import print_summary, run_grid
 
     _setup(threads)
     try:
@@ -327,7 +327,8 @@ def intervals(scene: Optional[list[str]] = typer.Option(None, "--scene", help="T
 
     Scenes are analysed through the executor and each is saved to OUT/scenes/ when done, so a rerun resumes;
     ``--reuse`` refines an earlier run's candidate grid at the cost of the new candidates only."""
-    from .adapters.nuplan_like.intervals import IntervalConfig, analyse_scenes, draw_timeline, format_intervals, save
+    from .adapters.nuplan_like.tools.intervals import (IntervalConfig, analyse_scenes, draw_timeline,
+                                                       format_intervals, save)
     from .core.protocols import Scenario
 
     _setup(threads)
@@ -341,7 +342,7 @@ def intervals(scene: Optional[list[str]] = typer.Option(None, "--scene", help="T
         except ValueError:
             _fail(f"--scene seed must be an integer, got {seed!r}")
     if split:
-        from .adapters.nuplan_like.fast_train import split_scenes
+        from .adapters.nuplan_like.fastslow.training import split_scenes
 
         scenes += split_scenes(split, max_per_type)
     if not scenes:

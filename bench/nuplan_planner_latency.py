@@ -24,8 +24,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from asscg.adapters.nuplan_like.benchmark import NuplanLikeBenchmark  # noqa: E402
-from asscg.adapters.nuplan_like.fastslow import FastSlowAdapter  # noqa: E402
-from asscg.adapters.nuplan_like.slow_planner import DeliberativePlanner, SlowPlannerTimer  # noqa: E402
+from asscg.adapters.nuplan_like.fastslow.adapter import FastSlowAdapter  # noqa: E402
+from asscg.adapters.nuplan_like.fastslow.slow_planner import DeliberativePlanner, SlowPlannerTimer  # noqa: E402
 from asscg.core.io import atomic_write_json  # noqa: E402
 from asscg.core.policies import make_policy  # noqa: E402
 from asscg.core.protocols import Scenario  # noqa: E402

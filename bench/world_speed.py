@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from asscg.adapters.nuplan_like.benchmark import NuplanLikeBenchmark  # noqa: E402
 from asscg.adapters.nuplan_like.planners import PlannerAdapter, make_planner  # noqa: E402
-from asscg.adapters.nuplan_like.scenarios import GENERATOR_VERSION, SCENARIO_TYPES  # noqa: E402
+from asscg.adapters.nuplan_like.world.scenarios import GENERATOR_VERSION, SCENARIO_TYPES  # noqa: E402
 from asscg.core.protocols import Scenario  # noqa: E402
 
 

@@ -1,5 +1,5 @@
-# Fast-planner training (asscg.adapters.nuplan_like.fast_train.FastTrainConfig).
-# python -m asscg.adapters.nuplan_like.fast_train --config configs/nuplan_like/fast_planner.yaml
+# Fast-planner training (asscg.adapters.nuplan_like.fastslow.training.FastTrainConfig).
+# python -m asscg.adapters.nuplan_like.fastslow.training --config configs/nuplan_like/fast_planner.yaml
 split: train
 max_per_type: 3
 stride: 3

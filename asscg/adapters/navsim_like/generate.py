@@ -17,10 +17,10 @@ import json
 
 import numpy as np
 
-from asscg.adapters.nuplan_like import scenarios as nl_suite
-from asscg.adapters.nuplan_like.observation import build_observation, build_privileged
+from asscg.adapters.nuplan_like.world import scenarios as nl_suite
+from asscg.adapters.nuplan_like.world.observation import build_observation, build_privileged
 from asscg.adapters.nuplan_like.planners.expert import ExpertPlanner
-from asscg.adapters.nuplan_like.world import REJECT_RADIUS_M, NuplanLikeWorld
+from asscg.adapters.nuplan_like.world.world import REJECT_RADIUS_M, NuplanLikeWorld
 
 from .scene import FUT, HIST, KIND_PEDESTRIAN, KIND_VEHICLE, LIGHT_STATES, N_POSES, Scene, to_local, wrap
 

@@ -29,7 +29,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.signal import savgol_filter
 
-from asscg.adapters.nuplan_like.lanemap import Lane, LaneMap
+from asscg.adapters.nuplan_like.world.lanemap import Lane, LaneMap
 from asscg.adapters.nuplan_like.metrics.comfort import BOUNDS
 from asscg.adapters.nuplan_like.metrics.geometry import oriented_boxes_overlap, relative_angle, segment_intersects_box
 

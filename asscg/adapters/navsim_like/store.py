@@ -17,7 +17,7 @@ from typing import Callable, Sequence
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from asscg.adapters.nuplan_like import scenarios as nl_suite
+from asscg.adapters.nuplan_like.world import scenarios as nl_suite
 from asscg.core.io import atomic_write, atomic_write_json, sha256_file
 
 from . import NAVSIM_LIKE_VERSION

@@ -27,10 +27,10 @@ import numpy as np
 
 from asscg.core.protocols import Scenario, ScoreBreakdown, ShapingTerms, StepOutcome
 
-from . import scenarios as suite
-from .observation import Observation, PrivilegedState, build_observation, build_privileged
-from .trajectory import Trajectory, TrajectoryError
-from .world import N_FRAMES, REJECT_RADIUS_M, NuplanLikeWorld
+from .world import scenarios as suite
+from .world.observation import Observation, PrivilegedState, build_observation, build_privileged
+from .world.trajectory import Trajectory, TrajectoryError
+from .world.world import N_FRAMES, REJECT_RADIUS_M, NuplanLikeWorld
 
 CACHE_ENV = "ASSCG_CACHE"
 
@@ -97,7 +97,7 @@ class NuplanLikeBenchmark:
     def scenarios(self, split: str) -> Sequence[Scenario]:
         """Scenes of ``split``: "train" | "val" | "hard20" (manifests), a manifest file path, or "seeds:N"
         (seeds 0..N-1 of every type, no manifest)."""
-        from .splits import load_manifest, seeds_split
+        from .tools.splits import load_manifest, seeds_split
 
         if split.startswith("seeds:"):
             return seeds_split(int(split.split(":", 1)[1]), max_per_type=self.config.max_per_type)
@@ -145,7 +145,7 @@ class NuplanLikeBenchmark:
         raise RuntimeError("unreachable")
 
     def _load(self, stype: str, seed: int) -> ExpertRecord | None:
-        from .states import EgoStates
+        from .world.states import EgoStates
 
         path = self.expert_path(stype, seed)
         if not path.is_file():
@@ -207,7 +207,7 @@ class NuplanLikeBenchmark:
         """Score the episode just run (from the states the world recorded)."""
         from .metrics import score_episode
         from .metrics.progress import expert_route_lane_ids
-        from .states import ExpertRoute
+        from .world.states import ExpertRoute
 
         world = self._require_world()
         if not world.done:
@@ -225,9 +225,9 @@ class NuplanLikeBenchmark:
         return ScoreBreakdown(float(np.clip(result.score, 0.0, 100.0)), components, per_frame=per_frame)
 
     def save_episode(self, episode_record: Any, out_dir: str | os.PathLike) -> Path:
-        """Write the episode just run as ``out_dir/<episode id>.parquet`` (``asscg.adapters.nuplan_like.episodes``;
+        """Write the episode just run as ``out_dir/<episode id>.parquet`` (``asscg.adapters.nuplan_like.tools.episodes``;
         schema in ``docs/nuplan_like.md``). Call it in the process that ran the episode, before the next reset."""
-        from .episodes import save_episode
+        from .tools.episodes import save_episode
 
         return save_episode(self, episode_record, out_dir)
 

@@ -18,10 +18,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from .observation import build_observation
-from .scenarios import SCENARIO_TYPES, check_type, generate
-from .trajectory import Trajectory
-from .world import NuplanLikeWorld
+from .world.observation import build_observation
+from .world.scenarios import SCENARIO_TYPES, check_type, generate
+from .world.trajectory import Trajectory
+from .world.world import NuplanLikeWorld
 
 ENV_ID = "asscg/NuplanLike-v0"
 N_POSES = 16
@@ -97,7 +97,7 @@ class NuplanLikeEnv(gym.Env):
         from asscg.core.protocols import ScoreBreakdown
 
         from .metrics import score_episode
-        from .states import ExpertRoute
+        from .world.states import ExpertRoute
 
         r = score_episode(self.world.episode_states(), self.world.lane_map(), ExpertRoute())
         return ScoreBreakdown(float(np.clip(r.score, 0, 100)), dict(r.components))

@@ -11,9 +11,9 @@ from .planners import PLANNERS, PlannerAdapter, make_planner
 class NuplanLikeSuite:
     """Benchmark + reference planners (``asscg eval --benchmark nuplan_like --planner expert,idm``).
 
-    The AsyncDriver-style fast-slow adapter (``adapter``, :class:`~asscg.adapters.nuplan_like.fastslow.FastSlowAdapter`)
-    is the GameFormer-style fast planner with the deliberative slow planner; ``benchmark.adapter=<spec>`` swaps
-    in another one.
+    The AsyncDriver-style fast-slow adapter (``adapter``,
+    :class:`~asscg.adapters.nuplan_like.fastslow.adapter.FastSlowAdapter`) is the GameFormer-style fast planner
+    with the deliberative slow planner; ``benchmark.adapter=<spec>`` swaps in another one.
     """
 
     kind = "closed_loop"
@@ -31,7 +31,7 @@ class NuplanLikeSuite:
     def adapter(self):
         if self._adapter is None:
             # The default fast-slow adapter (built on first use: it loads the fast planner's weights).
-            from .fastslow import FastSlowAdapter
+            from .fastslow.adapter import FastSlowAdapter
 
             self._adapter = FastSlowAdapter(self.benchmark)
         return self._adapter

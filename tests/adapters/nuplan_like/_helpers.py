@@ -4,10 +4,10 @@ import numpy as np
 
 
 def run_frames(scenario_type, seed, planner_name="idm", frames=5, simulation_frequency=10):
-    from asscg.adapters.nuplan_like.observation import build_observation, build_privileged
+    from asscg.adapters.nuplan_like.world.observation import build_observation, build_privileged
     from asscg.adapters.nuplan_like.planners import make_planner
-    from asscg.adapters.nuplan_like.scenarios import generate
-    from asscg.adapters.nuplan_like.world import NuplanLikeWorld
+    from asscg.adapters.nuplan_like.world.scenarios import generate
+    from asscg.adapters.nuplan_like.world.world import NuplanLikeWorld
 
     w = NuplanLikeWorld(generate(scenario_type, seed), f"{scenario_type}/{seed}", simulation_frequency)
     p = make_planner(planner_name)

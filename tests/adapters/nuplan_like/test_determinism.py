@@ -22,7 +22,7 @@ SCENES = [("behind_long_vehicle", 20001), ("starting_straight_traffic_light_inte
 
 
 def _manifest(tmp_path):
-    from asscg.adapters.nuplan_like.splits import write_manifest
+    from asscg.adapters.nuplan_like.tools.splits import write_manifest
 
     scenes = [Scenario(f"{t}/{s}", t, s, "det") for t, s in SCENES]
     return write_manifest(tmp_path / "det.json", "det", scenes)
@@ -49,7 +49,7 @@ def _same_npz(a, b):
 
 _CHILD = """
 import json, sys
-from asscg.adapters.nuplan_like.splits import evaluate_scene
+from asscg.adapters.nuplan_like.tools.splits import evaluate_scene
 print(json.dumps(evaluate_scene(sys.argv[1], int(sys.argv[2]), "idm", cache_dir=sys.argv[3]), sort_keys=True))
 """
 
@@ -57,7 +57,7 @@ print(json.dumps(evaluate_scene(sys.argv[1], int(sys.argv[2]), "idm", cache_dir=
 def test_two_processes_bit_identical_from_empty_caches(tmp_path):
     """Fast check (default selection): one scene in this process and in a fresh child process, each computing
     the expert rollout from its own empty cache: identical score rows and identical cached expert arrays."""
-    from asscg.adapters.nuplan_like.splits import evaluate_scene
+    from asscg.adapters.nuplan_like.tools.splits import evaluate_scene
 
     stype, seed = SCENES[0]
     here = json.dumps(evaluate_scene(stype, seed, "idm", cache_dir=str(tmp_path / "a")), sort_keys=True)
@@ -86,7 +86,7 @@ def test_two_processes_and_local_vs_ray_bit_identical(tmp_path):
 
 
 def test_saved_episode_rescores_to_its_score(tmp_path):
-    from asscg.adapters.nuplan_like.episodes import read_episode, rescore_episode
+    from asscg.adapters.nuplan_like.tools.episodes import read_episode, rescore_episode
     from asscg.adapters.nuplan_like.suite import make_suite
 
     suite = make_suite()
@@ -116,7 +116,7 @@ def test_saved_episode_rescores_to_its_score(tmp_path):
 
 def test_failed_episode_without_world_is_written_not_dropped(tmp_path):
     from asscg.adapters.nuplan_like.benchmark import NuplanLikeBenchmark
-    from asscg.adapters.nuplan_like.episodes import read_episode, save_episode
+    from asscg.adapters.nuplan_like.tools.episodes import read_episode, save_episode
     from asscg.core.protocols import ScoreBreakdown
     from asscg.core.records import EpisodeRecord
 

@@ -7,12 +7,12 @@ import pytest
 import torch
 from _helpers import run_frames
 
-from asscg.adapters.nuplan_like import features as fx
-from asscg.adapters.nuplan_like.fast_model import FastPlanner, FastPlannerConfig, batch_one
-from asscg.adapters.nuplan_like.fastslow import FastSlowAdapter, load_fast_planner, save_fast_planner
-from asscg.adapters.nuplan_like.observation import build_observation
-from asscg.adapters.nuplan_like.slow_planner import GUIDANCE_DIM, DeliberativePlanner
-from asscg.adapters.nuplan_like.trajectory import Trajectory
+from asscg.adapters.nuplan_like.fastslow import features as fx
+from asscg.adapters.nuplan_like.fastslow.fast_model import FastPlanner, FastPlannerConfig, batch_one
+from asscg.adapters.nuplan_like.fastslow.adapter import FastSlowAdapter, load_fast_planner, save_fast_planner
+from asscg.adapters.nuplan_like.world.observation import build_observation
+from asscg.adapters.nuplan_like.fastslow.slow_planner import GUIDANCE_DIM, DeliberativePlanner
+from asscg.adapters.nuplan_like.world.trajectory import Trajectory
 from asscg.core.checkpoint import CheckpointMismatch
 from asscg.core.protocols import ClosedLoopAdapter, ContractError, Guidance
 
@@ -155,7 +155,7 @@ def test_checkpoint_round_trip_and_mismatch(tmp_path, obs):
     meta_path.write_text(json.dumps(d))
     with pytest.raises(CheckpointMismatch, match="feature_dims"):
         load_fast_planner(tmp_path / "fp")
-    with pytest.raises(FileNotFoundError, match="fast_train"):
+    with pytest.raises(FileNotFoundError, match="fastslow.training"):
         load_fast_planner(tmp_path / "missing")
 
 
@@ -201,7 +201,7 @@ def _cheap_record(stype, seed):
 
 
 def test_route_frame_round_trip(obs):
-    from asscg.adapters.nuplan_like.fastslow import route_frame_target, route_frame_trajectory
+    from asscg.adapters.nuplan_like.fastslow.adapter import route_frame_target, route_frame_trajectory
 
     s = np.linspace(3.0, 90.0, 16)
     d = np.linspace(0.2, 1.5, 16)
@@ -223,9 +223,9 @@ def test_route_frame_round_trip(obs):
 
 def test_guided_mode_starts_on_the_slow_plan(obs):
     """At init the guided mode is exactly the slow plan read back from the latent (zero residual head)."""
-    from asscg.adapters.nuplan_like.fast_model import slow_plan_anchor
-    from asscg.adapters.nuplan_like.fastslow import OUT_SCALE
-    from asscg.adapters.nuplan_like.slow_planner import DeliberativePlanner, encode_decision
+    from asscg.adapters.nuplan_like.fastslow.fast_model import slow_plan_anchor
+    from asscg.adapters.nuplan_like.fastslow.adapter import OUT_SCALE
+    from asscg.adapters.nuplan_like.fastslow.slow_planner import DeliberativePlanner, encode_decision
 
     torch.manual_seed(0)
     m = FastPlanner(FastPlannerConfig()).eval()
@@ -246,7 +246,7 @@ def test_guided_mode_starts_on_the_slow_plan(obs):
 
 def test_stage_iii_guidance_mix_and_first_latents():
     """Fresh / stale (same episode, earlier) / first-of-episode / null guidance in stage (iii)."""
-    from asscg.adapters.nuplan_like.fast_train import _guidance_batch, first_latents
+    from asscg.adapters.nuplan_like.fastslow.training import _guidance_batch, first_latents
 
     ep = np.repeat([0, 1, 2], 10).astype(np.int32)
     lat = np.arange(30, dtype=np.float32)[:, None].repeat(GUIDANCE_DIM, 1)
@@ -265,7 +265,7 @@ def test_stage_iii_guidance_mix_and_first_latents():
 
 
 def test_age_input_starts_as_the_age_blind_planner_and_the_adapter_counts_ages(obs):
-    from asscg.adapters.nuplan_like.fast_train import with_age_input
+    from asscg.adapters.nuplan_like.fastslow.training import with_age_input
     from asscg.core.protocols import Scenario
 
     torch.manual_seed(0)
@@ -294,7 +294,7 @@ def test_age_input_starts_as_the_age_blind_planner_and_the_adapter_counts_ages(o
 
 
 def test_age_input_checkpoint_round_trip_and_old_weights_still_load(tmp_path, obs):
-    from asscg.adapters.nuplan_like.fast_train import with_age_input
+    from asscg.adapters.nuplan_like.fastslow.training import with_age_input
 
     assert "age_input" not in FastPlannerConfig().to_dict()  # weights saved before the field keep loading
     with pytest.raises(ValueError, match="age_gate needs age_input"):
@@ -305,7 +305,7 @@ def test_age_input_checkpoint_round_trip_and_old_weights_still_load(tmp_path, ob
     assert back.cfg.age_input and meta["planner_config"]["age_input"] is True
     with pytest.raises(CheckpointMismatch):  # an age-blind model refuses the age-input weights
         from asscg.core.checkpoint import load_checkpoint
-        from asscg.adapters.nuplan_like.fastslow import model_meta
+        from asscg.adapters.nuplan_like.fastslow.adapter import model_meta
         blind = FastPlanner(FastPlannerConfig())
         load_checkpoint(tmp_path / "aged", blind, model_meta(blind.cfg))
 
@@ -313,7 +313,7 @@ def test_age_input_checkpoint_round_trip_and_old_weights_still_load(tmp_path, ob
 def test_guided_aggregation_drives_with_cached_guidance_of_the_right_age():
     """Stage-(iii) aggregation: the guided planner drives, querying every K frames; ages count up between queries."""
     from asscg.adapters.nuplan_like.benchmark import NuplanLikeBenchmark
-    from asscg.adapters.nuplan_like.fast_train import collect_scene, with_age_input
+    from asscg.adapters.nuplan_like.fastslow.training import collect_scene, with_age_input
     from asscg.core.protocols import Scenario
 
     torch.manual_seed(0)
@@ -330,7 +330,7 @@ def test_guided_aggregation_drives_with_cached_guidance_of_the_right_age():
 
 
 def test_age_gate_fades_stale_guidance_to_the_unguided_planner(obs):
-    from asscg.adapters.nuplan_like.fast_train import with_age_input
+    from asscg.adapters.nuplan_like.fastslow.training import with_age_input
 
     torch.manual_seed(0)
     base = FastPlanner(FastPlannerConfig())
@@ -357,7 +357,7 @@ def test_reanchored_guidance_reads_the_cached_decision_from_now(obs):
     """Re-anchoring: fresh guidance is the answered latent; cached guidance is the same decision read from the time
     elapsed since its query (speeds shift by the elapsed time and hold at the plan's end), and the adapter hands
     exactly that to the decoder. Without the option the cached latent is replayed as answered."""
-    from asscg.adapters.nuplan_like.slow_planner import encode_decision
+    from asscg.adapters.nuplan_like.fastslow.slow_planner import encode_decision
     from asscg.core.protocols import Scenario
 
     ad = FastSlowAdapter(weights=None, slow_budget=1, reanchor=True)

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from asscg.adapters.nuplan_like.grid import SCHEDULES, run_grid, summarize
+from asscg.adapters.nuplan_like.tools.grid import SCHEDULES, run_grid, summarize
 from asscg.core.data import read_table
 from asscg.core.protocols import Scenario
 
@@ -37,7 +37,7 @@ def test_summary_best_schedule_and_ties():
 def test_grid_runs_and_resumes(tmp_path):
     sc = Scenario("high_lateral_acceleration/1", "high_lateral_acceleration", 1, "test")
     kw = dict(schedules=("never", "every_50"), executor="serial",
-              adapter="asscg.adapters.nuplan_like.fastslow:make_untrained_adapter")
+              adapter="asscg.adapters.nuplan_like.fastslow.adapter:make_untrained_adapter")
     summary = run_grid([sc], tmp_path, **kw)
     rows = read_table(tmp_path / "grid.parquet")
     assert sorted(r["schedule"] for r in rows) == ["every_50", "never"]

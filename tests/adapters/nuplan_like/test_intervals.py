@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from asscg.adapters.nuplan_like.intervals import (
+from asscg.adapters.nuplan_like.tools.intervals import (
     IntervalConfig,
     analyse_scene,
     draw_timeline,
@@ -101,7 +101,7 @@ def test_first_then_cache_base_and_threshold():
 
 
 def test_analyse_scenes_resumes_and_refuses_a_mixed_config(tmp_path, monkeypatch):
-    import asscg.adapters.nuplan_like.intervals as iv
+    import asscg.adapters.nuplan_like.tools.intervals as iv
 
     calls = []
 
@@ -125,7 +125,7 @@ def test_analyse_scenes_resumes_and_refuses_a_mixed_config(tmp_path, monkeypatch
 
 
 def _count_rollouts(monkeypatch):
-    import asscg.adapters.nuplan_like.intervals as iv
+    import asscg.adapters.nuplan_like.tools.intervals as iv
 
     n = {"finish": 0}
     orig = iv._Episode.finish
@@ -157,7 +157,7 @@ def test_prune_skips_only_rollouts_that_cannot_fail(monkeypatch):
 
 
 def test_reuse_refines_a_coarser_grid_and_checks_the_replay(tmp_path, monkeypatch):
-    import asscg.adapters.nuplan_like.intervals as iv
+    import asscg.adapters.nuplan_like.tools.intervals as iv
 
     coarse = analyse_scene(SC, IntervalConfig(every=10), bench=_Bench(), adapter=_Adapter())
     n = _count_rollouts(monkeypatch)

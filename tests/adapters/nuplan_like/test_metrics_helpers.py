@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from asscg.adapters.nuplan_like.lanemap import LaneMap
-from asscg.adapters.nuplan_like.states import AgentStates, EgoStates, EpisodeStates
+from asscg.adapters.nuplan_like.world.lanemap import LaneMap
+from asscg.adapters.nuplan_like.world.states import AgentStates, EgoStates, EpisodeStates
 
 DT = 0.1
 EGO_L, EGO_W, EGO_R = 4.8, 2.0, 1.5

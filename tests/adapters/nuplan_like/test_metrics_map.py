@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 from test_metrics_helpers import DT, EGO_W, episode, ego_const, ego_from_xy, road, times
 
-from asscg.adapters.nuplan_like.lanemap import Lane, LaneMap, LaneMapError
+from asscg.adapters.nuplan_like.world.lanemap import Lane, LaneMap, LaneMapError
 from asscg.adapters.nuplan_like.metrics import (
     drivable_area_compliance, driving_direction_compliance, ego_is_making_progress, ego_progress_along_expert_route,
     expert_route_lane_ids, progress_ratio, route_context, speed_limit_compliance,
 )
-from asscg.adapters.nuplan_like.states import AgentStates, EgoStates, EpisodeStates, ExpertRoute, StatesError
+from asscg.adapters.nuplan_like.world.states import AgentStates, EgoStates, EpisodeStates, ExpertRoute, StatesError
 
 # ---------------------------------------------------------------- LaneMap
 

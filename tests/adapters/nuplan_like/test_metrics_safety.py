@@ -9,7 +9,7 @@ from asscg.adapters.nuplan_like.metrics import (
     time_to_collision_within_bound,
 )
 from asscg.adapters.nuplan_like.metrics.geometry import oriented_boxes_overlap
-from asscg.adapters.nuplan_like.states import box_corners
+from asscg.adapters.nuplan_like.world.states import box_corners
 
 N = 30
 

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from test_metrics_helpers import DT, episode, ego_const, ego_from_xy, road, times, track
 
-from asscg.adapters.nuplan_like.lanemap import Lane, LaneMap
+from asscg.adapters.nuplan_like.world.lanemap import Lane, LaneMap
 from asscg.adapters.nuplan_like.metrics import (
     COMPONENT_KEYS, PER_FRAME_KEYS, aggregate, combine, score_episode, shaping_terms,
 )
-from asscg.adapters.nuplan_like.states import AgentStates, EpisodeStates, ExpertRoute
+from asscg.adapters.nuplan_like.world.states import AgentStates, EpisodeStates, ExpertRoute
 from asscg.core.protocols import ScoreBreakdown
 
 

@@ -10,7 +10,7 @@ from asscg.core.protocols import ClosedLoopAdapter
 @pytest.mark.parametrize("name", sorted(PLANNERS))
 @pytest.mark.parametrize("scenario_type", ["starting_left_turn", "waiting_for_pedestrian_to_cross"])
 def test_planner_trajectories(name, scenario_type):
-    from asscg.adapters.nuplan_like.observation import build_observation, build_privileged
+    from asscg.adapters.nuplan_like.world.observation import build_observation, build_privileged
 
     w = run_frames(scenario_type, 1, name, frames=3)
     p = make_planner(name)
@@ -34,7 +34,7 @@ def test_planner_adapter_contract():
 @pytest.mark.slow
 def test_all_types_all_planners_150_frames(tmp_path):
     from asscg.adapters.nuplan_like.benchmark import NuplanLikeBenchmark
-    from asscg.adapters.nuplan_like.scenarios import SCENARIO_TYPES
+    from asscg.adapters.nuplan_like.world.scenarios import SCENARIO_TYPES
     from asscg.core.protocols import Scenario
 
     bench = NuplanLikeBenchmark(cache_dir=str(tmp_path))

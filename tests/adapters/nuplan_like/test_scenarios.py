@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from _helpers import run_frames
 
-from asscg.adapters.nuplan_like import scenarios as suite
+from asscg.adapters.nuplan_like.world import scenarios as suite
 
 
 @pytest.mark.parametrize("scenario_type", suite.SCENARIO_TYPES)

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
-from asscg.adapters.nuplan_like.scenarios import GENERATOR_VERSION
-from asscg.adapters.nuplan_like.splits import ManifestError, load_manifest, seeds_split, write_manifest
+from asscg.adapters.nuplan_like.world.scenarios import GENERATOR_VERSION
+from asscg.adapters.nuplan_like.tools.splits import ManifestError, load_manifest, seeds_split, write_manifest
 
 
 def test_repository_manifests_load():
@@ -81,7 +81,7 @@ def test_hard20_manifest_loads():
 
 
 def test_hard20_builder_is_incremental(tmp_path):
-    from asscg.adapters.nuplan_like.splits import build_hard20, pool_scores_path
+    from asscg.adapters.nuplan_like.tools.splits import build_hard20, pool_scores_path
 
     kw = dict(pool_per_type=2, keep=1, types=("stopping_with_lead",), out_dir=tmp_path, progress=False,
               cache_dir=str(tmp_path / "expert"))

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from _helpers import run_frames, state_hash
 
-from asscg.adapters.nuplan_like.scenarios import generate
-from asscg.adapters.nuplan_like.trajectory import Trajectory, TrajectoryError
-from asscg.adapters.nuplan_like.world import NuplanLikeWorld, WorldError
+from asscg.adapters.nuplan_like.world.scenarios import generate
+from asscg.adapters.nuplan_like.world.trajectory import Trajectory, TrajectoryError
+from asscg.adapters.nuplan_like.world.world import NuplanLikeWorld, WorldError
 
 T = np.round(np.arange(81) * 0.1, 6)
 
@@ -79,7 +79,7 @@ def test_ego_never_reverses_and_is_in_road_vehicles():
 def test_idm_class_constant_overwrite_is_isolated():
     from highway_env.vehicle.behavior import IDMVehicle
 
-    from asscg.adapters.nuplan_like.traffic import isolated_idm_constants
+    from asscg.adapters.nuplan_like.world.traffic import isolated_idm_constants
 
     ref = state_hash(run_frames("near_multiple_vehicles", 2, frames=10))
     with isolated_idm_constants():
@@ -92,8 +92,8 @@ def test_idm_class_constant_overwrite_is_isolated():
 def test_length_aware_idm_stops_behind_truck():
     from highway_env.vehicle.kinematics import Vehicle
 
-    from asscg.adapters.nuplan_like.scenarios._common import Placer, make_road, straight_network
-    from asscg.adapters.nuplan_like.traffic import StaticVehicle
+    from asscg.adapters.nuplan_like.world.scenarios._common import Placer, make_road, straight_network
+    from asscg.adapters.nuplan_like.world.traffic import StaticVehicle
 
     road = make_road(straight_network(1, 400, 20.0), 0)
     truck = StaticVehicle(road, [100.0, 0.0], 0.0, length=16.0, width=2.5)

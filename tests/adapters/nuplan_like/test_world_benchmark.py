@@ -5,7 +5,7 @@ import pytest
 
 from asscg.adapters.nuplan_like.benchmark import NuplanLikeBenchmark
 from asscg.adapters.nuplan_like.planners import PlannerAdapter, make_planner
-from asscg.adapters.nuplan_like.trajectory import TrajectoryError
+from asscg.adapters.nuplan_like.world.trajectory import TrajectoryError
 from asscg.core.protocols import ClosedLoopBenchmark, Scenario
 
 SC = Scenario("high_lateral_acceleration/1", "high_lateral_acceleration", 1, "test")

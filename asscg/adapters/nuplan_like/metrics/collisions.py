@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..lanemap import LaneMap
-from ..states import EpisodeStates
+from ..world.lanemap import LaneMap
+from ..world.states import EpisodeStates
 from .common import MetricResult, ensure_context
 from .context import RouteContext
 from .geometry import oriented_boxes_overlap, relative_angle, segment_intersects_box

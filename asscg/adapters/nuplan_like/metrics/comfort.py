@@ -40,8 +40,8 @@ from functools import lru_cache
 import numpy as np
 from scipy.signal import savgol_filter
 
-from ..lanemap import LaneMap
-from ..states import EpisodeStates
+from ..world.lanemap import LaneMap
+from ..world.states import EpisodeStates
 from .common import MetricResult, timestamps_us
 
 BOUNDS = {

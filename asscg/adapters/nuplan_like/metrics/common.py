@@ -7,8 +7,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..lanemap import LaneMap
-from ..states import EpisodeStates
+from ..world.lanemap import LaneMap
+from ..world.states import EpisodeStates
 from .context import RouteContext, route_context
 
 

@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..lanemap import LaneMap
-from ..states import EpisodeStates
+from ..world.lanemap import LaneMap
+from ..world.states import EpisodeStates
 
 _NEAR_M = 6.0  # [m] lane distances beyond this may be inf (the largest threshold read is the devkit's 5 m)
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..lanemap import LaneMap
-from ..states import EgoStates, EpisodeStates, ExpertRoute
+from ..world.lanemap import LaneMap
+from ..world.states import EgoStates, EpisodeStates, ExpertRoute
 from .common import MetricResult
 from .context import _center_route, _containing_sets, _Graph
 

@@ -13,8 +13,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from asscg.core.protocols import ScoreBreakdown, ShapingTerms
-from ..lanemap import LaneMap
-from ..states import EpisodeStates, ExpertRoute
+from ..world.lanemap import LaneMap
+from ..world.states import EpisodeStates, ExpertRoute
 from .collisions import Collision, find_collisions, no_ego_at_fault_collisions
 from .comfort import ego_is_comfortable
 from .context import route_context

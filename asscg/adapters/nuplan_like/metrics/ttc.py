@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..lanemap import LaneMap
-from ..states import EpisodeStates
+from ..world.lanemap import LaneMap
+from ..world.states import EpisodeStates
 from .collisions import Collision, find_collisions
 from .common import MetricResult, ensure_context
 from .context import RouteContext

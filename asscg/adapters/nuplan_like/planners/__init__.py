@@ -3,10 +3,10 @@
 
 from __future__ import annotations
 
+from ..world.idm import IDMPlanner
 from .base import Planner, PlannerAdapter
 from .constant_velocity import ConstantVelocityPlanner
 from .expert import ExpertPlanner
-from .idm import IDMPlanner
 
 PLANNERS: dict[str, type] = {
     "expert": ExpertPlanner,

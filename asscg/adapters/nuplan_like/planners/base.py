@@ -13,7 +13,7 @@ import numpy as np
 
 from asscg.core.protocols import GateCues, Guidance, Scenario, SceneTokens
 
-from ..trajectory import Trajectory
+from ..world.trajectory import Trajectory
 
 
 @runtime_checkable

@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..metrics.geometry import oriented_boxes_overlap
-from ..observation import project
-from ._geometry import TIMES, IDMConfig, Path, idm_rollout_arrays, route_path, to_trajectory
+from ..world.geometry import TIMES, IDMConfig, Path, idm_rollout_arrays, route_path, to_trajectory
+from ..world.observation import project
 
 DT2 = 0.2
 TIMES2 = np.round(np.arange(0, 41) * DT2, 6)  # internal grid: 0 .. 8 s at 0.2 s

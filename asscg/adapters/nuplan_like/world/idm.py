@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._geometry import TIMES, IDMConfig, current_lane_path, idm_rollout, route_path, stop_line_obstacles, to_trajectory
+from .geometry import TIMES, IDMConfig, current_lane_path, idm_rollout, route_path, stop_line_obstacles, to_trajectory
 
 
 class IDMPlanner:

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..observation import project
-from ..trajectory import Trajectory
+from .observation import project
+from .trajectory import Trajectory
 
 DT = 0.1
 TIMES = np.round(np.arange(0, 81) * DT, 6)  # 0 .. 8 s

@@ -7,7 +7,7 @@ the usual y-up frame, following the ego. ``.gif`` is written with Pillow (always
 
 Usage::
 
-    from asscg.adapters.nuplan_like.render import render_episode
+    from asscg.adapters.nuplan_like.tools.render import render_episode
     render_episode("waiting_for_pedestrian_to_cross", 3, "idm", "out.gif")
 """
 
@@ -31,11 +31,11 @@ def run_episode(scenario_type: str, seed: int, planner: str = "idm", n_frames: i
     """Run ``planner`` on scene (type, seed); returns the world (with its snapshots and plans)."""
     from asscg.core.protocols import Scenario
 
-    from .benchmark import NuplanLikeBenchmark
-    from .observation import build_observation, build_privileged
-    from .planners import make_planner
-    from .scenarios import generate
-    from .world import NuplanLikeWorld
+    from ..benchmark import NuplanLikeBenchmark
+    from ..planners import make_planner
+    from ..world.observation import build_observation, build_privileged
+    from ..world.scenarios import generate
+    from ..world.world import NuplanLikeWorld
 
     p = make_planner(planner)
     p.reset(None)

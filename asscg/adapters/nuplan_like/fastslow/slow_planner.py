@@ -34,10 +34,10 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .metrics.geometry import oriented_boxes_overlap
-from .observation import Observation, project
-from .planners._geometry import IDMConfig, Path, idm_rollout_arrays, route_path, stop_line_obstacles
-from .planners.expert import LAT_ACC, TIMES2, ExpertPlanner
+from ..metrics.geometry import oriented_boxes_overlap
+from ..planners.expert import LAT_ACC, TIMES2, ExpertPlanner
+from ..world.geometry import IDMConfig, Path, idm_rollout_arrays, route_path, stop_line_obstacles
+from ..world.observation import Observation, project
 
 GUIDANCE_DIM = 32
 LANES = ("route", "hold", "left", "right")

@@ -18,7 +18,8 @@ fresh or cached latent is worth; the guided decoding includes the guided mode (a
 Datasets are cached per generator version under ``$ASSCG_CACHE/nuplan_like/fastslow_data/<GENERATOR_VERSION>/``,
 so a generator bump regenerates them. Run::
 
-    python -m asscg.adapters.nuplan_like.fast_train [--config configs/nuplan_like/fast_planner.yaml] [key=value ...]
+    python -m asscg.adapters.nuplan_like.fastslow.training [--config configs/nuplan_like/fast_planner.yaml] \
+        [key=value ...]
 """
 
 from __future__ import annotations
@@ -38,17 +39,16 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from asscg.core.checkpoint import load_checkpoint, read_checkpoint_meta
 from asscg.core.config import load_config
 from asscg.core.protocols import Scenario
 
+from ..benchmark import NuplanLikeBenchmark, cache_root
+from ..planners.expert import ExpertPlanner
+from ..world.scenarios import GENERATOR_VERSION
 from . import features as fx
-from .benchmark import NuplanLikeBenchmark, cache_root
+from .adapter import DEFAULT_WEIGHTS, OUT_SCALE, FastSlowAdapter, model_meta, route_frame_target, save_fast_planner
 from .fast_model import FastPlanner, FastPlannerConfig, to_torch
-from asscg.core.checkpoint import load_checkpoint, read_checkpoint_meta
-
-from .fastslow import OUT_SCALE, DEFAULT_WEIGHTS, FastSlowAdapter, model_meta, route_frame_target, save_fast_planner
-from .planners.expert import ExpertPlanner
-from .scenarios import GENERATOR_VERSION
 from .slow_planner import GUIDANCE_DIM, DeliberativePlanner, encode_decision
 
 log = logging.getLogger("asscg")
@@ -163,7 +163,7 @@ def _save_npz(path: Path, arrays: dict) -> None:
 def split_scenes(split: str, max_per_type: int | None) -> list[Scenario]:
     """The scenes of a split from its manifest; ``train`` / ``val`` fall back to the same seeds generated from the
     split's seed base while a manifest is being rebuilt for a new generator version (it lists exactly those)."""
-    from .splits import SPLIT_SEED_BASE, ManifestError, seeds_split
+    from ..tools.splits import SPLIT_SEED_BASE, ManifestError, seeds_split
 
     bench = NuplanLikeBenchmark(max_per_type=max_per_type)
     try:

@@ -158,8 +158,8 @@ def analyse_scene(scenario: Scenario, cfg: IntervalConfig = IntervalConfig(), *,
     Raises:
         ValueError: ``known`` is for another scene or its base episode does not replay identically.
     """
-    from .benchmark import NuplanLikeBenchmark
-    from .fastslow import FastSlowAdapter
+    from ..benchmark import NuplanLikeBenchmark
+    from ..fastslow.adapter import FastSlowAdapter
 
     bench = bench or NuplanLikeBenchmark()
     adapter = adapter or FastSlowAdapter(bench)

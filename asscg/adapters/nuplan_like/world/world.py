@@ -161,7 +161,7 @@ class NuplanLikeWorld:
             c.update(self.time_s)
         self._record(None)
         if warmup_frames > 0:
-            from .planners.idm import IDMPlanner  # the warm-up controller
+            from .idm import IDMPlanner  # the warm-up controller
 
             warm = IDMPlanner(cruise_speed=setup.warmup_speed, keep_lane=True)
             warm.reset(None)
@@ -250,7 +250,7 @@ class NuplanLikeWorld:
 
 # -- conversion into the metrics' simulator-free types --------------------------------------------------------------
 def lane_map_from_lanes(lanes: dict[str, LaneGeom], setup: SceneSetup):
-    """A :class:`~asscg.adapters.nuplan_like.lanemap.LaneMap` snapshot of the scene's road network."""
+    """A :class:`~asscg.adapters.nuplan_like.world.lanemap.LaneMap` snapshot of the scene's road network."""
     from .lanemap import Lane, LaneMap
 
     out = []
@@ -267,7 +267,7 @@ def lane_map_from_lanes(lanes: dict[str, LaneGeom], setup: SceneSetup):
 
 
 def states_from_snapshots(snaps: list[FrameSnapshot], world: "NuplanLikeWorld"):
-    """:class:`~asscg.adapters.nuplan_like.states.EpisodeStates` of the given snapshots (frame order)."""
+    """:class:`~asscg.adapters.nuplan_like.world.states.EpisodeStates` of the given snapshots (frame order)."""
     from .states import AgentStates, EgoStates, EpisodeStates
 
     p = world.ego.params

@@ -4,7 +4,7 @@ Everything is in one fixed world frame: positions [m], headings [rad] (counter-c
 [m/s] and accelerations [m/s^2] as world-frame vectors. Frames are indexed t = 0..T-1 at ``EpisodeStates.dt``.
 
 The world builds these from its simulator at the end of an episode (or incrementally) and passes them, with a
-:class:`~asscg.adapters.nuplan_like.lanemap.LaneMap` and an :class:`ExpertRoute`, to
+:class:`~asscg.adapters.nuplan_like.world.lanemap.LaneMap` and an :class:`ExpertRoute`, to
 ``asscg.adapters.nuplan_like.metrics.score_episode``. Nothing here knows about the simulator.
 
 Box corners are returned in the devkit's order FL, RL, RR, FR (``OrientedBox.all_corners``), so that the front

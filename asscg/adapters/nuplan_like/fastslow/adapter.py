@@ -1,11 +1,11 @@
 """``FastSlowAdapter``: the AsyncDriver-style fast-slow planner of ``nuplan_like`` (the suite's default adapter).
 
-* ``encode(obs)``: :func:`~asscg.adapters.nuplan_like.features.featurize` (40 m view) -> the
-  :class:`~asscg.adapters.nuplan_like.fast_model.VectorEncoder` -> ``SceneTokens`` [N_TOKENS, d_model] + mask.
+* ``encode(obs)``: :func:`~asscg.adapters.nuplan_like.fastslow.features.featurize` (40 m view) -> the
+  :class:`~asscg.adapters.nuplan_like.fastslow.fast_model.VectorEncoder` -> ``SceneTokens`` [N_TOKENS, d_model] + mask.
   Observations with NaN/inf raise ``ContractError`` naming the field (the runner records the episode as failed).
 * ``cues``: ``difficulty`` (agents within 20 m of the ego and non-green lights in the fast view) and
   ``uncertainty`` (normalised entropy of the previous frame's mode scores); both in [0, 1].
-* ``query_slow``: the :class:`~asscg.adapters.nuplan_like.slow_planner.DeliberativePlanner` -> ``Guidance``
+* ``query_slow``: the :class:`~asscg.adapters.nuplan_like.fastslow.slow_planner.DeliberativePlanner` -> ``Guidance``
   (latent [32], intent, measured compute time). If it raises, the core runner falls back to CACHE (within
   the reuse age) or DROP and records the error; the control loop never stops.
 * ``plan_fast``: the decoder with the guidance latent injected (``None`` = the null vector: the injection path
@@ -15,7 +15,7 @@
   size or with NaN raises ``ContractError``.
 
 Weights: ``configs/nuplan_like/weights/fast_planner.safetensors`` + ``.json`` (see ``docs/nuplan_like_fastslow.md``;
-retrain with ``python -m asscg.adapters.nuplan_like.fast_train``).
+retrain with ``python -m asscg.adapters.nuplan_like.fastslow.training``).
 """
 
 from __future__ import annotations
@@ -30,16 +30,16 @@ import torch
 from asscg.core.checkpoint import load_checkpoint, read_checkpoint_meta, save_checkpoint
 from asscg.core.protocols import ContractError, GateCues, Guidance, Scenario, SceneTokens
 
+from ..world.observation import Observation
+from ..world.trajectory import Trajectory
 from . import features as fx
 from .fast_model import N_STEPS, STEP_S, FastPlanner, FastPlannerConfig, batch_one
-from .observation import Observation
 from .slow_planner import GUIDANCE_DIM, DeliberativePlanner, SlowDecision, SlowPlannerTimer, encode_decision
-from .trajectory import Trajectory
 
 ADAPTER_NAME = "nuplan_like_fastslow"
 MODEL_KIND = "nuplan_like_fast_planner"
-DEFAULT_WEIGHTS = Path(__file__).resolve().parents[3] / "configs" / "nuplan_like" / "weights" / "fast_planner"
-TRAIN_COMMAND = "python -m asscg.adapters.nuplan_like.fast_train"
+DEFAULT_WEIGHTS = Path(__file__).resolve().parents[4] / "configs" / "nuplan_like" / "weights" / "fast_planner"
+TRAIN_COMMAND = "python -m asscg.adapters.nuplan_like.fastslow.training"
 FRAME_S = 0.1  # simulation step [s]
 
 
@@ -75,7 +75,7 @@ from the route centreline / 2 m (left +), heading offset from the route heading 
 
 def route_frame_target(obs: Observation, xy: np.ndarray, heading: np.ndarray) -> np.ndarray:
     """World rear-axle poses [16] -> the output frame [16, 3] (scaled), the inverse of ``route_frame_trajectory``."""
-    from .observation import project
+    from ..world.observation import project
 
     out = np.zeros((len(xy), 3), np.float32)
     for i, p in enumerate(np.asarray(xy, np.float64)):
@@ -253,5 +253,5 @@ def make_adapter(benchmark: Any = None, **options: Any) -> FastSlowAdapter:
 
 def make_untrained_adapter(benchmark: Any = None, **options: Any) -> FastSlowAdapter:
     """A randomly initialised fast planner with a budget-0 slow planner: for tests and smoke runs of the tooling
-    (``benchmark.adapter=asscg.adapters.nuplan_like.fastslow:make_untrained_adapter``); never for results."""
+    (``benchmark.adapter=asscg.adapters.nuplan_like.fastslow.adapter:make_untrained_adapter``); never for results."""
     return FastSlowAdapter(benchmark, weights=None, slow_budget=options.pop("slow_budget", 0), **options)

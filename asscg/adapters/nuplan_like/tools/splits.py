@@ -11,9 +11,9 @@ would describe other scenes). Seeds: train 0.., val 10000.., hard20 pool 20000..
 
 Build (from the repository root)::
 
-    .venv/bin/python -m asscg.adapters.nuplan_like.splits train --per-type 60
-    .venv/bin/python -m asscg.adapters.nuplan_like.splits val --per-type 20
-    .venv/bin/python -m asscg.adapters.nuplan_like.splits hard20 --pool 60 --keep 20 --workers 1 [--time-budget S]
+    .venv/bin/python -m asscg.adapters.nuplan_like.tools.splits train --per-type 60
+    .venv/bin/python -m asscg.adapters.nuplan_like.tools.splits val --per-type 20
+    .venv/bin/python -m asscg.adapters.nuplan_like.tools.splits hard20 --pool 60 --keep 20 --workers 1 [--time-budget S]
 """
 
 from __future__ import annotations
@@ -28,11 +28,11 @@ from typing import Sequence
 
 from asscg.core.protocols import Scenario
 
-from .scenarios import GENERATOR_VERSION, SCENARIO_TYPES, UnknownScenarioType, check_type
+from ..world.scenarios import GENERATOR_VERSION, SCENARIO_TYPES, UnknownScenarioType, check_type
 
 BENCHMARK = "nuplan_like"
 SPLIT_SEED_BASE = {"train": 0, "val": 10_000, "hard20": 20_000}
-DEFAULT_MANIFEST_DIR = Path(__file__).resolve().parents[3] / "configs" / "nuplan_like" / "manifests"
+DEFAULT_MANIFEST_DIR = Path(__file__).resolve().parents[4] / "configs" / "nuplan_like" / "manifests"
 
 
 class ManifestError(ValueError):
@@ -74,7 +74,7 @@ def load_manifest(split_or_path: str, max_per_type: int | None = None,
         raise ManifestError(
             f"{where}: generator_version {data['generator_version']!r} differs from the code's "
             f"{GENERATOR_VERSION!r}: its seeds describe other scenes; rebuild it with "
-            f"`python -m asscg.adapters.nuplan_like.splits {data['split']}`")
+            f"`python -m asscg.adapters.nuplan_like.tools.splits {data['split']}`")
     if max_per_type is not None and (not isinstance(max_per_type, int) or max_per_type < 1):
         raise ManifestError(f"{where}: max_per_type must be a positive int, got {max_per_type!r}")
     out, per_type, seen = [], {}, set()
@@ -135,8 +135,8 @@ def evaluate_scene(scenario_type: str, seed: int, planner: str = "idm", cache_di
     from asscg.core.policies import NeverQuery
     from asscg.core.runner import run_episode
 
-    from .benchmark import NuplanLikeBenchmark
-    from .planners import PlannerAdapter, make_planner
+    from ..benchmark import NuplanLikeBenchmark
+    from ..planners import PlannerAdapter, make_planner
 
     bench = NuplanLikeBenchmark(cache_dir=cache_dir)
     sc = Scenario(f"{scenario_type}/{seed}", scenario_type, int(seed), "pool")
@@ -157,7 +157,7 @@ def _evaluate_star(args):
 def pool_scores_path(planner: str = "idm", cache_dir: str | None = None) -> Path:
     """JSON-lines file of pool scores, one ``{"scenario_type", "seed", "score", "rejected"}`` per line, next to the
     expert cache and keyed like it by :data:`GENERATOR_VERSION` (delete it after changing the ``planner``)."""
-    from .benchmark import cache_root
+    from ..benchmark import cache_root
 
     base = Path(cache_dir).parent if cache_dir else cache_root() / "nuplan_like"
     return base / "pool_scores" / GENERATOR_VERSION / f"{planner}.jsonl"
@@ -240,7 +240,7 @@ def build_hard20(pool_per_type: int = 60, keep: int = 20, planner: str = "idm", 
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(prog="python -m asscg.adapters.nuplan_like.splits")
+    ap = argparse.ArgumentParser(prog="python -m asscg.adapters.nuplan_like.tools.splits")
     ap.add_argument("split", choices=["train", "val", "hard20"])
     ap.add_argument("--per-type", type=int, default=60)
     ap.add_argument("--pool", type=int, default=60)

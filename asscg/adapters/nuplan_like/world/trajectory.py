@@ -2,7 +2,7 @@
 
 A planner returns a :class:`Trajectory` each frame: poses relative in time to "now" (``time_s[0] >= 0``), in the
 world frame, covering at least :data:`MIN_HORIZON_S` (nuPlan's competition rule: >= 8 s and >= 2 poses). The
-tracker (:mod:`asscg.adapters.nuplan_like.ego`) follows it for one frame, then the planner is asked again.
+tracker (:mod:`asscg.adapters.nuplan_like.world.ego`) follows it for one frame, then the planner is asked again.
 """
 
 from __future__ import annotations

@@ -91,9 +91,9 @@ def episode_table(benchmark: Any, episode_record: Any = None):
     metrics: dict[str, np.ndarray] = {}
     final: dict[str, Any] = {}
     if world.done:
-        from .metrics import score_episode
-        from .metrics.progress import expert_route_lane_ids
-        from .states import ExpertRoute
+        from ..metrics import score_episode
+        from ..metrics.progress import expert_route_lane_ids
+        from ..world.states import ExpertRoute
 
         rec = benchmark.expert_record(scenario)
         lane_map = world.lane_map()
@@ -201,7 +201,7 @@ def _json_default(obj: Any) -> Any:
 
 
 def _generator_version() -> str:
-    from .scenarios import GENERATOR_VERSION
+    from ..world.scenarios import GENERATOR_VERSION
 
     return GENERATOR_VERSION
 
@@ -240,8 +240,8 @@ def read_episode(path: str | Path):
 
 
 def episode_states_from_table(table):
-    """:class:`~asscg.adapters.nuplan_like.states.EpisodeStates` of the scored rows (frames 0..T-1)."""
-    from .states import AgentStates, EgoStates, EpisodeStates
+    """:class:`~asscg.adapters.nuplan_like.world.states.EpisodeStates` of the scored rows (frames 0..T-1)."""
+    from ..world.states import AgentStates, EgoStates, EpisodeStates
 
     d = table.filter(table.column("scored")).to_pydict()
     a = lambda k: np.asarray(d[k], dtype=np.float64)  # noqa: E731
@@ -266,12 +266,12 @@ def episode_states_from_table(table):
 def rescore_episode(path: str | Path, cache_dir: str | None = None) -> float:
     """Re-score an episode file: rebuild its scene's map from (type, seed, attempt), take the expert rollout from
     the expert cache (computing it if absent), and apply the metrics to the file's states. Returns 0-100."""
-    from .benchmark import NuplanLikeBenchmark
-    from .metrics import score_episode
-    from .metrics.progress import expert_route_lane_ids
-    from .scenarios import generate
-    from .states import ExpertRoute
-    from .world import lane_map_from_lanes, sample_network
+    from ..benchmark import NuplanLikeBenchmark
+    from ..metrics import score_episode
+    from ..metrics.progress import expert_route_lane_ids
+    from ..world.scenarios import generate
+    from ..world.states import ExpertRoute
+    from ..world.world import lane_map_from_lanes, sample_network
     from asscg.core.protocols import Scenario
 
     table, meta = read_episode(path)

@@ -22,7 +22,7 @@ import numpy as np
 
 from asscg.core.protocols import ContractError
 
-from .observation import HISTORY_FRAMES, Observation
+from ..world.observation import HISTORY_FRAMES, Observation
 
 FAST_RANGE_M = 40.0
 """Agents, lanes and lights farther than this from the ego [m] are invisible to the fast planner."""
