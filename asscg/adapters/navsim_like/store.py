@@ -17,6 +17,7 @@ from typing import Callable, Sequence
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from asscg.adapters.nuplan_like.paths import cache_root
 from asscg.adapters.nuplan_like.world import scenarios as nl_suite
 from asscg.core.io import atomic_write, atomic_write_json, sha256_file
 
@@ -36,8 +37,6 @@ def versions() -> dict[str, str]:
 
 
 def default_root() -> Path:
-    from asscg.adapters.nuplan_like.benchmark import cache_root
-
     return Path(os.environ.get(ROOT_ENV) or cache_root() / "navsim_like" / "scenes")
 
 

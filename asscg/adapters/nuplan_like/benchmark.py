@@ -27,16 +27,17 @@ import numpy as np
 
 from asscg.core.protocols import Scenario, ScoreBreakdown, ShapingTerms, StepOutcome
 
+from . import episode_file
+from .manifests import load_manifest, seeds_split
+from .metrics import score_episode, shaping_terms
+from .metrics.progress import expert_route_lane_ids
+from .paths import cache_root
+from .planners.expert import ExpertPlanner
 from .world import scenarios as suite
 from .world.observation import Observation, PrivilegedState, build_observation, build_privileged
+from .world.states import EgoStates, ExpertRoute
 from .world.trajectory import Trajectory, TrajectoryError
 from .world.world import N_FRAMES, REJECT_RADIUS_M, NuplanLikeWorld
-
-CACHE_ENV = "ASSCG_CACHE"
-
-
-def cache_root() -> Path:
-    return Path(os.environ.get(CACHE_ENV) or Path.home() / ".cache" / "asscg")
 
 
 @dataclass(frozen=True)
@@ -97,8 +98,6 @@ class NuplanLikeBenchmark:
     def scenarios(self, split: str) -> Sequence[Scenario]:
         """Scenes of ``split``: "train" | "val" | "hard20" (manifests), a manifest file path, or "seeds:N"
         (seeds 0..N-1 of every type, no manifest)."""
-        from .tools.splits import load_manifest, seeds_split
-
         if split.startswith("seeds:"):
             return seeds_split(int(split.split(":", 1)[1]), max_per_type=self.config.max_per_type)
         return load_manifest(split, max_per_type=self.config.max_per_type, manifest_dir=self.config.manifest_dir)
@@ -125,8 +124,6 @@ class NuplanLikeBenchmark:
         return rec
 
     def _compute_expert(self, stype: str, seed: int) -> ExpertRecord:
-        from .planners.expert import ExpertPlanner
-
         rejected = 0
         attempts = self.config.max_attempts if self.config.reject_background_collisions else 1
         for attempt in range(attempts):
@@ -145,8 +142,6 @@ class NuplanLikeBenchmark:
         raise RuntimeError("unreachable")
 
     def _load(self, stype: str, seed: int) -> ExpertRecord | None:
-        from .world.states import EgoStates
-
         path = self.expert_path(stype, seed)
         if not path.is_file():
             return None
@@ -205,10 +200,6 @@ class NuplanLikeBenchmark:
 
     def score(self, episode: Any = None) -> ScoreBreakdown:
         """Score the episode just run (from the states the world recorded)."""
-        from .metrics import score_episode
-        from .metrics.progress import expert_route_lane_ids
-        from .world.states import ExpertRoute
-
         world = self._require_world()
         if not world.done:
             return ScoreBreakdown(0.0, failed=True,
@@ -225,15 +216,11 @@ class NuplanLikeBenchmark:
         return ScoreBreakdown(float(np.clip(result.score, 0.0, 100.0)), components, per_frame=per_frame)
 
     def save_episode(self, episode_record: Any, out_dir: str | os.PathLike) -> Path:
-        """Write the episode just run as ``out_dir/<episode id>.parquet`` (``asscg.adapters.nuplan_like.tools.episodes``;
-        schema in ``docs/nuplan_like.md``). Call it in the process that ran the episode, before the next reset."""
-        from .tools.episodes import save_episode
-
-        return save_episode(self, episode_record, out_dir)
+        """Write the episode just run as ``out_dir/<episode id>.parquet`` (:mod:`.episode_file`; schema in
+        ``docs/nuplan_like.md``). Call it in the process that ran the episode, before the next reset."""
+        return episode_file.save_episode(self, episode_record, out_dir)
 
     def shaping(self, components: Sequence[Mapping[str, float]]) -> ShapingTerms:
-        from .metrics import shaping_terms
-
         return shaping_terms(components)
 
 

@@ -18,8 +18,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from asscg.core.protocols import Scenario, ScoreBreakdown
+
+from .benchmark import NuplanLikeBenchmark
+from .metrics import score_episode
 from .world.observation import build_observation
 from .world.scenarios import SCENARIO_TYPES, check_type, generate
+from .world.states import ExpertRoute
 from .world.trajectory import Trajectory
 from .world.world import NuplanLikeWorld
 
@@ -59,10 +64,6 @@ class NuplanLikeEnv(gym.Env):
         stype = options.get("scenario_type") or self.scenario_type or SCENARIO_TYPES[s % len(SCENARIO_TYPES)]
         check_type(stype)
         if self.score_with_expert:
-            from asscg.core.protocols import Scenario
-
-            from .benchmark import NuplanLikeBenchmark
-
             self._bench = NuplanLikeBenchmark(simulation_frequency=self.simulation_frequency,
                                               cache_dir=self.cache_dir)
             self._obs = self._bench.reset(Scenario(f"{stype}/{s}", stype, s, "gym"), s)
@@ -94,11 +95,6 @@ class NuplanLikeEnv(gym.Env):
     def _score(self):
         if self._bench is not None:
             return self._bench.score()
-        from asscg.core.protocols import ScoreBreakdown
-
-        from .metrics import score_episode
-        from .world.states import ExpertRoute
-
         r = score_episode(self.world.episode_states(), self.world.lane_map(), ExpertRoute())
         return ScoreBreakdown(float(np.clip(r.score, 0, 100)), dict(r.components))
 

@@ -22,7 +22,7 @@ SCENES = [("behind_long_vehicle", 20001), ("starting_straight_traffic_light_inte
 
 
 def _manifest(tmp_path):
-    from asscg.adapters.nuplan_like.tools.splits import write_manifest
+    from asscg.adapters.nuplan_like.manifests import write_manifest
 
     scenes = [Scenario(f"{t}/{s}", t, s, "det") for t, s in SCENES]
     return write_manifest(tmp_path / "det.json", "det", scenes)
@@ -86,7 +86,8 @@ def test_two_processes_and_local_vs_ray_bit_identical(tmp_path):
 
 
 def test_saved_episode_rescores_to_its_score(tmp_path):
-    from asscg.adapters.nuplan_like.tools.episodes import read_episode, rescore_episode
+    from asscg.adapters.nuplan_like.episode_file import read_episode
+    from asscg.adapters.nuplan_like.tools.episodes import rescore_episode
     from asscg.adapters.nuplan_like.suite import make_suite
 
     suite = make_suite()
@@ -116,7 +117,7 @@ def test_saved_episode_rescores_to_its_score(tmp_path):
 
 def test_failed_episode_without_world_is_written_not_dropped(tmp_path):
     from asscg.adapters.nuplan_like.benchmark import NuplanLikeBenchmark
-    from asscg.adapters.nuplan_like.tools.episodes import read_episode, save_episode
+    from asscg.adapters.nuplan_like.episode_file import read_episode, save_episode
     from asscg.core.protocols import ScoreBreakdown
     from asscg.core.records import EpisodeRecord
 

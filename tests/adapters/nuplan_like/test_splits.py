@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from asscg.adapters.nuplan_like.world.scenarios import GENERATOR_VERSION
-from asscg.adapters.nuplan_like.tools.splits import ManifestError, load_manifest, seeds_split, write_manifest
+from asscg.adapters.nuplan_like.manifests import ManifestError, load_manifest, seeds_split, write_manifest
 
 
 def test_repository_manifests_load():

@@ -30,7 +30,8 @@ import torch
 from asscg.core.checkpoint import load_checkpoint, read_checkpoint_meta, save_checkpoint
 from asscg.core.protocols import ContractError, GateCues, Guidance, Scenario, SceneTokens
 
-from ..world.observation import Observation
+from ..paths import CONFIG_DIR
+from ..world.observation import Observation, project
 from ..world.trajectory import Trajectory
 from . import features as fx
 from .fast_model import N_STEPS, STEP_S, FastPlanner, FastPlannerConfig, batch_one
@@ -38,7 +39,7 @@ from .slow_planner import GUIDANCE_DIM, DeliberativePlanner, SlowDecision, SlowP
 
 ADAPTER_NAME = "nuplan_like_fastslow"
 MODEL_KIND = "nuplan_like_fast_planner"
-DEFAULT_WEIGHTS = Path(__file__).resolve().parents[4] / "configs" / "nuplan_like" / "weights" / "fast_planner"
+DEFAULT_WEIGHTS = CONFIG_DIR / "weights" / "fast_planner"
 TRAIN_COMMAND = "python -m asscg.adapters.nuplan_like.fastslow.training"
 FRAME_S = 0.1  # simulation step [s]
 
@@ -75,8 +76,6 @@ from the route centreline / 2 m (left +), heading offset from the route heading 
 
 def route_frame_target(obs: Observation, xy: np.ndarray, heading: np.ndarray) -> np.ndarray:
     """World rear-axle poses [16] -> the output frame [16, 3] (scaled), the inverse of ``route_frame_trajectory``."""
-    from ..world.observation import project
-
     out = np.zeros((len(xy), 3), np.float32)
     for i, p in enumerate(np.asarray(xy, np.float64)):
         s, d, _ = project(obs.route_xy, obs.route_s, p)

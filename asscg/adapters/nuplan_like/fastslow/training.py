@@ -32,7 +32,7 @@ import logging
 import os
 import tempfile
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -43,12 +43,14 @@ from asscg.core.checkpoint import load_checkpoint, read_checkpoint_meta
 from asscg.core.config import load_config
 from asscg.core.protocols import Scenario
 
-from ..benchmark import NuplanLikeBenchmark, cache_root
+from ..benchmark import NuplanLikeBenchmark
+from ..manifests import SPLIT_SEED_BASE, ManifestError, seeds_split
+from ..paths import cache_root
 from ..planners.expert import ExpertPlanner
 from ..world.scenarios import GENERATOR_VERSION
 from . import features as fx
 from .adapter import DEFAULT_WEIGHTS, OUT_SCALE, FastSlowAdapter, model_meta, route_frame_target, save_fast_planner
-from .fast_model import FastPlanner, FastPlannerConfig, to_torch
+from .fast_model import FastPlanner, FastPlannerConfig, slow_plan_anchor, to_torch
 from .slow_planner import GUIDANCE_DIM, DeliberativePlanner, encode_decision
 
 log = logging.getLogger("asscg")
@@ -163,8 +165,6 @@ def _save_npz(path: Path, arrays: dict) -> None:
 def split_scenes(split: str, max_per_type: int | None) -> list[Scenario]:
     """The scenes of a split from its manifest; ``train`` / ``val`` fall back to the same seeds generated from the
     split's seed base while a manifest is being rebuilt for a new generator version (it lists exactly those)."""
-    from ..tools.splits import SPLIT_SEED_BASE, ManifestError, seeds_split
-
     bench = NuplanLikeBenchmark(max_per_type=max_per_type)
     try:
         return list(bench.scenarios(split))
@@ -339,8 +339,6 @@ def offline_ade(model: FastPlanner, data: dict, guided: bool, latent: np.ndarray
 
 def anchor_ade(data: dict) -> float:
     """The slow plan alone (read back from its fresh latent) against the expert plan [m], for reference."""
-    from .fast_model import slow_plan_anchor
-
     a = slow_plan_anchor(torch.as_tensor(data["latent"]))
     return float(((a[..., :2] - torch.as_tensor(data["target"])[..., :2]) * torch.tensor(OUT_SCALE)).norm(dim=-1)
                  .mean())
@@ -357,8 +355,6 @@ def with_age_input(model: FastPlanner, age_gate: bool = False) -> FastPlanner:
     """The same planner with ``age_input`` (and ``age_gate``): every weight copied, the adapter's new age column
     zero (so at the start of stage (iii) it reads a latent exactly as before; the age gate starts near 1). Stage (i)
     never uses the guidance path, so its weights and cache do not depend on the age input."""
-    from dataclasses import replace
-
     aged = FastPlanner(replace(model.cfg, age_input=True, age_gate=age_gate))
     state = model.state_dict()
     w = state["guidance_adapter.0.weight"]

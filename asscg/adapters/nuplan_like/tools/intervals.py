@@ -158,6 +158,7 @@ def analyse_scene(scenario: Scenario, cfg: IntervalConfig = IntervalConfig(), *,
     Raises:
         ValueError: ``known`` is for another scene or its base episode does not replay identically.
     """
+    # lazy: the defaults load highway-env and the fast planner; callers that pass both never need them
     from ..benchmark import NuplanLikeBenchmark
     from ..fastslow.adapter import FastSlowAdapter
 

@@ -29,6 +29,7 @@ def _box(xy, heading, length, width):
 def run_episode(scenario_type: str, seed: int, planner: str = "idm", n_frames: int | None = None,
                 cache_dir: str | None = None, use_expert: bool = False):
     """Run ``planner`` on scene (type, seed); returns the world (with its snapshots and plans)."""
+    # lazy: the world loads highway-env, and importing this module (``asscg render``) stays light
     from asscg.core.protocols import Scenario
 
     from ..benchmark import NuplanLikeBenchmark

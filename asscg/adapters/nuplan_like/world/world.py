@@ -17,7 +17,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .ego import EgoParams, EgoVehicle, TrajectoryTracker
+from .idm import IDMPlanner
+from .lanemap import Lane, LaneMap
+from .observation import build_observation
 from .scenarios._common import SceneSetup, lane_id
+from .states import AgentStates, EgoStates, EpisodeStates
 from .trajectory import Trajectory, TrajectoryError
 
 DT = 0.1
@@ -161,12 +165,8 @@ class NuplanLikeWorld:
             c.update(self.time_s)
         self._record(None)
         if warmup_frames > 0:
-            from .idm import IDMPlanner  # the warm-up controller
-
-            warm = IDMPlanner(cruise_speed=setup.warmup_speed, keep_lane=True)
+            warm = IDMPlanner(cruise_speed=setup.warmup_speed, keep_lane=True)  # the warm-up controller
             warm.reset(None)
-            from .observation import build_observation
-
             for _ in range(warmup_frames):
                 self.step(warm.plan(build_observation(self)), _warmup=True)
 
@@ -251,8 +251,6 @@ class NuplanLikeWorld:
 # -- conversion into the metrics' simulator-free types --------------------------------------------------------------
 def lane_map_from_lanes(lanes: dict[str, LaneGeom], setup: SceneSetup):
     """A :class:`~asscg.adapters.nuplan_like.world.lanemap.LaneMap` snapshot of the scene's road network."""
-    from .lanemap import Lane, LaneMap
-
     out = []
     for g in lanes.values():
         out.append(Lane(lane_id=g.lane_id, centerline=g.xy, width=g.width, speed_limit=g.speed_limit,
@@ -268,8 +266,6 @@ def lane_map_from_lanes(lanes: dict[str, LaneGeom], setup: SceneSetup):
 
 def states_from_snapshots(snaps: list[FrameSnapshot], world: "NuplanLikeWorld"):
     """:class:`~asscg.adapters.nuplan_like.world.states.EpisodeStates` of the given snapshots (frame order)."""
-    from .states import AgentStates, EgoStates, EpisodeStates
-
     p = world.ego.params
     t = np.array([s.frame * DT for s in snaps])
     ego = EgoStates(t, np.array([s.ego_rear for s in snaps]), np.array([s.ego_center for s in snaps]),
