@@ -29,13 +29,12 @@ from asscg.core.protocols import Scenario, ScoreBreakdown, ShapingTerms, StepOut
 
 from . import episode_file
 from .manifests import load_manifest, seeds_split
-from .metrics import score_episode, shaping_terms
-from .metrics.progress import expert_route_lane_ids
+from .metrics import score_states, shaping_terms
 from .paths import cache_root
 from .planners.expert import ExpertPlanner
 from .world import scenarios as suite
 from .world.observation import Observation, PrivilegedState, build_observation, build_privileged
-from .world.states import EgoStates, ExpertRoute
+from .world.states import EgoStates
 from .world.trajectory import Trajectory, TrajectoryError
 from .world.world import N_FRAMES, REJECT_RADIUS_M, NuplanLikeWorld
 
@@ -205,15 +204,12 @@ class NuplanLikeBenchmark:
             return ScoreBreakdown(0.0, failed=True,
                                   reason=f"scene {world.scene_id}: episode incomplete ({max(world.frame, 0)}/"
                                          f"{world.n_frames} frames)")
-        rec = self.expert_record(self.scenario)
-        lane_map = world.lane_map()
-        route = ExpertRoute(expert_route_lane_ids(lane_map, rec.ego), rec.ego)
-        result = score_episode(world.episode_states(), lane_map, route)
+        result = score_states(world.episode_states(), world.lane_map(), self.expert_record(self.scenario).ego)
         components = dict(result.components)
         components["red_light_compliance"] = 0.0 if world.red_light_violations else 1.0
         components["background_collisions"] = float(len(world.background_collisions))
-        per_frame = {k: np.asarray(v, dtype=np.float64)[1:] for k, v in result.per_frame.items()}
-        return ScoreBreakdown(float(np.clip(result.score, 0.0, 100.0)), components, per_frame=per_frame)
+        per_frame = {k: v[1:] for k, v in result.per_frame.items()}  # after each step (index 0: before the first)
+        return ScoreBreakdown(result.score, components, per_frame=per_frame)
 
     def save_episode(self, episode_record: Any, out_dir: str | os.PathLike) -> Path:
         """Write the episode just run as ``out_dir/<episode id>.parquet`` (:mod:`.episode_file`; schema in

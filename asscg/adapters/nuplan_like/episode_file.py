@@ -33,10 +33,9 @@ import numpy as np
 
 from asscg.core.io import atomic_write
 
-from .metrics import score_episode
-from .metrics.progress import expert_route_lane_ids
+from .metrics import expert_route_lane_ids, score_states
 from .world.scenarios import GENERATOR_VERSION
-from .world.states import AgentStates, EgoStates, EpisodeStates, ExpertRoute
+from .world.states import AgentStates, EgoStates, EpisodeStates
 
 SCHEMA_VERSION = 1
 META_KEY = b"asscg"
@@ -98,12 +97,10 @@ def episode_table(benchmark: Any, episode_record: Any = None):
     if world.done:
         rec = benchmark.expert_record(scenario)
         lane_map = world.lane_map()
-        result = score_episode(world.episode_states(), lane_map,
-                               ExpertRoute(expert_route_lane_ids(lane_map, rec.ego), rec.ego))
-        metrics = {k: np.asarray(result.per_frame[k], dtype=np.float64) for k in METRIC_COLUMNS}
-        final = {"score": float(np.clip(result.score, 0.0, 100.0)), "components": dict(result.components),
-                 "expert_attempt": int(rec.attempt), "expert_route_lane_ids": list(expert_route_lane_ids(lane_map,
-                                                                                                         rec.ego))}
+        scored = score_states(world.episode_states(), lane_map, rec.ego)
+        metrics = {k: scored.per_frame[k] for k in METRIC_COLUMNS}
+        final = {"score": scored.score, "components": dict(scored.components), "expert_attempt": int(rec.attempt),
+                 "expert_route_lane_ids": list(expert_route_lane_ids(lane_map, rec.ego))}
 
     cols: dict[str, list] = {name: [] for name in _schema().names}
     n_agents = len(world.agents)

@@ -18,13 +18,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from asscg.core.protocols import Scenario, ScoreBreakdown
+from asscg.core.protocols import Scenario
 
 from .benchmark import NuplanLikeBenchmark
-from .metrics import score_episode
+from .metrics import score_states
 from .world.observation import build_observation
 from .world.scenarios import SCENARIO_TYPES, check_type, generate
-from .world.states import ExpertRoute
 from .world.trajectory import Trajectory
 from .world.world import NuplanLikeWorld
 
@@ -95,8 +94,7 @@ class NuplanLikeEnv(gym.Env):
     def _score(self):
         if self._bench is not None:
             return self._bench.score()
-        r = score_episode(self.world.episode_states(), self.world.lane_map(), ExpertRoute())
-        return ScoreBreakdown(float(np.clip(r.score, 0, 100)), dict(r.components))
+        return score_states(self.world.episode_states(), self.world.lane_map(), None)
 
 
 def action_to_trajectory(action: np.ndarray, obs) -> Trajectory:

@@ -14,13 +14,13 @@ import numpy as np
 
 from asscg.core.protocols import ScoreBreakdown, ShapingTerms
 from ..world.lanemap import LaneMap
-from ..world.states import EpisodeStates, ExpertRoute
+from ..world.states import EgoStates, EpisodeStates, ExpertRoute
 from .collisions import Collision, find_collisions, no_ego_at_fault_collisions
 from .comfort import ego_is_comfortable
 from .context import route_context
 from .direction import driving_direction_compliance
 from .drivable import drivable_area_compliance
-from .progress import ego_is_making_progress, ego_progress_along_expert_route
+from .progress import ego_is_making_progress, ego_progress_along_expert_route, expert_route_lane_ids
 from .speed_limit import speed_limit_compliance
 from .ttc import time_to_collision_within_bound
 
@@ -93,6 +93,20 @@ def score_episode(states: EpisodeStates, lane_map: LaneMap, expert_route: Expert
                  "drivable": dac.per_frame, "direct": ddc.per_frame, "prog": ep.per_frame}
     return EpisodeScore(score=combine(components), components=components, collisions=tuple(collisions),
                         per_frame=per_frame, details={k: dict(v.details) for k, v in results.items()})
+
+
+def score_states(states: EpisodeStates, lane_map: LaneMap, expert: EgoStates | None) -> ScoreBreakdown:
+    """The nuplan_like scoring recipe, shared by the benchmark's ``score``, the episode files and their rescoring.
+
+    The expert route is the chain of lanes the ``expert``'s driven states visit (:func:`expert_route_lane_ids`;
+    ``None``: no expert route, progress ratio 1); :func:`score_episode` scores ``states`` against it. Returns the
+    score clipped to [0, 100], the eight components and the running values ``PER_FRAME_KEYS`` as float64 [T]
+    arrays over frames 0..T-1.
+    """
+    route = ExpertRoute(expert_route_lane_ids(lane_map, expert), expert) if expert is not None else ExpertRoute()
+    result = score_episode(states, lane_map, route)
+    per_frame = {k: np.asarray(v, dtype=np.float64) for k, v in result.per_frame.items()}
+    return ScoreBreakdown(float(np.clip(result.score, 0.0, 100.0)), dict(result.components), per_frame=per_frame)
 
 
 def shaping_terms(per_frame: Mapping[str, np.ndarray] | Sequence[Mapping[str, float]]) -> ShapingTerms:

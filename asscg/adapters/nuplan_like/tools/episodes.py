@@ -8,16 +8,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from asscg.core.protocols import Scenario
 
 from ..benchmark import NuplanLikeBenchmark
 from ..episode_file import episode_states_from_table, read_episode
-from ..metrics import score_episode
-from ..metrics.progress import expert_route_lane_ids
+from ..metrics import score_states
 from ..world.scenarios import GENERATOR_VERSION, generate
-from ..world.states import ExpertRoute
 from ..world.world import lane_map_from_lanes, sample_network
 
 
@@ -32,9 +28,7 @@ def rescore_episode(path: str | Path, cache_dir: str | None = None) -> float:
     lane_map = lane_map_from_lanes(sample_network(setup), setup)
     bench = NuplanLikeBenchmark(cache_dir=cache_dir)
     rec = bench.expert_record(Scenario(meta["scene_id"], meta["scenario_type"], int(meta["seed"]), "rescore"))
-    result = score_episode(episode_states_from_table(table), lane_map,
-                           ExpertRoute(expert_route_lane_ids(lane_map, rec.ego), rec.ego))
-    return float(np.clip(result.score, 0.0, 100.0))
+    return score_states(episode_states_from_table(table), lane_map, rec.ego).score
 
 
 __all__ = ["rescore_episode"]
