@@ -17,10 +17,9 @@ import json
 
 import numpy as np
 
-from asscg.adapters.nuplan_like.world import scenarios as nl_suite
-from asscg.adapters.nuplan_like.world.observation import build_observation, build_privileged
-from asscg.adapters.nuplan_like.planners.expert import ExpertPlanner
-from asscg.adapters.nuplan_like.world.world import REJECT_RADIUS_M, NuplanLikeWorld
+from asscg.adapters.nuplan_like import world as nl_world
+from asscg.adapters.nuplan_like.planners import ExpertPlanner
+from asscg.adapters.nuplan_like.world import REJECT_RADIUS_M, NuplanLikeWorld, build_observation, build_privileged
 
 from .scene import FUT, HIST, KIND_PEDESTRIAN, KIND_VEHICLE, LIGHT_STATES, N_POSES, Scene, to_local, wrap
 
@@ -51,7 +50,7 @@ def rollout(scenario_type: str, seed: int, t0_frames: tuple[int, ...]):
     """Run the expert until max(t0) + 5 s. Returns (world, {t0: observation at t0}) of the accepted attempt."""
     last = max(t0_frames) + FUT
     for attempt in range(MAX_ATTEMPTS):
-        world = NuplanLikeWorld(nl_suite.generate(scenario_type, seed, attempt), f"{scenario_type}/{seed}",
+        world = NuplanLikeWorld(nl_world.generate(scenario_type, seed, attempt), f"{scenario_type}/{seed}",
                                 n_frames=last)
         planner = ExpertPlanner()
         planner.reset(None)

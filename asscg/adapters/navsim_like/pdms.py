@@ -29,9 +29,9 @@ from functools import lru_cache
 import numpy as np
 from scipy.signal import savgol_filter
 
-from asscg.adapters.nuplan_like.world.lanemap import Lane, LaneMap
 from asscg.adapters.nuplan_like.metrics.comfort import BOUNDS
 from asscg.adapters.nuplan_like.metrics.geometry import oriented_boxes_overlap, relative_angle, segment_intersects_box
+from asscg.adapters.nuplan_like.world import Lane, LaneMap
 
 from .scene import HIST, KIND_PEDESTRIAN, KIND_VEHICLE, Scene
 from .simulate import DT, LENGTH, N_SIM, REAR_TO_CENTER, WIDTH, SimStates, check_poses, simulate

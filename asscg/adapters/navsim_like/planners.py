@@ -15,7 +15,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from asscg.adapters.nuplan_like.world.geometry import IDMConfig, idm_rollout_arrays, route_path
+from asscg.adapters.nuplan_like.world import IDMConfig, idm_rollout_arrays, route_path
 
 from .pdms import score_proposals, scene_lane_map
 from .scene import HIST, LIGHT_STATES, N_POSES, N_STEPS, POSE_DT, Scene

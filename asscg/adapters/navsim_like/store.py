@@ -17,8 +17,8 @@ from typing import Callable, Sequence
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from asscg.adapters.nuplan_like import world as nl_world
 from asscg.adapters.nuplan_like.paths import cache_root
-from asscg.adapters.nuplan_like.world import scenarios as nl_suite
 from asscg.core.io import atomic_write, atomic_write_json, sha256_file
 
 from . import NAVSIM_LIKE_VERSION
@@ -33,7 +33,7 @@ class SceneStoreError(RuntimeError):
 
 def versions() -> dict[str, str]:
     """The versions a manifest is keyed on (nuplan_like generator + navsim_like format)."""
-    return {"nuplan_like_generator_version": nl_suite.GENERATOR_VERSION, "navsim_like_version": NAVSIM_LIKE_VERSION}
+    return {"nuplan_like_generator_version": nl_world.GENERATOR_VERSION, "navsim_like_version": NAVSIM_LIKE_VERSION}
 
 
 def default_root() -> Path:
@@ -49,7 +49,7 @@ class SplitSpec:
     seed0: int
     n_seeds: int
     t0_frames: tuple[int, ...] = tuple(range(10, 101, 10))  # 10 snapshots 1 s apart per 15 s rollout
-    types: tuple[str, ...] = nl_suite.SCENARIO_TYPES
+    types: tuple[str, ...] = nl_world.SCENARIO_TYPES
 
 
 class SceneStore:

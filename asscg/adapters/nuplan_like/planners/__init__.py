@@ -1,5 +1,5 @@
-"""Reference planners of the nuPlan-like world: ``expert`` (privileged PDM-Closed style), ``idm``,
-``constant_velocity``; :data:`PLANNERS` maps names to classes."""
+"""Reference planners of the nuPlan-like world: ``expert`` (privileged PDM-Closed style), ``idm`` (the world's
+lane-following driver, ``world/idm.py``), ``constant_velocity``; :data:`PLANNERS` maps names to classes."""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""Path and longitudinal helpers shared by the rule-based planners (pure numpy)."""
+"""Path and longitudinal helpers (pure numpy): route paths ahead of the ego, IDM rollouts along them, and
+trajectories from them. Shared by the world's warm-up driver (:mod:`.idm`), the reference planners, the slow
+planner and navsim_like's PDM-Closed."""
 
 from __future__ import annotations
 

@@ -4,6 +4,9 @@ Leaders are the agents whose box centre currently lies in the ego's corridor alo
 half the two widths + 0.5 m), predicted at constant speed along the path; red lights are stopped leaders at the
 stop line. It does not anticipate crossing traffic or pedestrians before they enter the corridor, and it
 merges onto the route lane immediately (no gap search).
+
+It lives in the world because it is also the world's warm-up controller (``keep_lane=True``, frames -20..-1);
+:mod:`asscg.adapters.nuplan_like.planners` registers it as the ``idm`` reference planner.
 """
 
 from __future__ import annotations
