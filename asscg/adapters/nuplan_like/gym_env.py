@@ -18,10 +18,14 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from .observation import build_observation
-from .scenarios import SCENARIO_TYPES, check_type, generate
-from .trajectory import Trajectory
-from .world import NuplanLikeWorld
+from asscg.core.protocols import Scenario
+
+from .benchmark import NuplanLikeBenchmark
+from .metrics import score_states
+from .world.observation import build_observation
+from .world.scenarios import SCENARIO_TYPES, check_type, generate
+from .world.trajectory import Trajectory
+from .world.world import NuplanLikeWorld
 
 ENV_ID = "asscg/NuplanLike-v0"
 N_POSES = 16
@@ -59,10 +63,6 @@ class NuplanLikeEnv(gym.Env):
         stype = options.get("scenario_type") or self.scenario_type or SCENARIO_TYPES[s % len(SCENARIO_TYPES)]
         check_type(stype)
         if self.score_with_expert:
-            from asscg.core.protocols import Scenario
-
-            from .benchmark import NuplanLikeBenchmark
-
             self._bench = NuplanLikeBenchmark(simulation_frequency=self.simulation_frequency,
                                               cache_dir=self.cache_dir)
             self._obs = self._bench.reset(Scenario(f"{stype}/{s}", stype, s, "gym"), s)
@@ -94,13 +94,7 @@ class NuplanLikeEnv(gym.Env):
     def _score(self):
         if self._bench is not None:
             return self._bench.score()
-        from asscg.core.protocols import ScoreBreakdown
-
-        from .metrics import score_episode
-        from .states import ExpertRoute
-
-        r = score_episode(self.world.episode_states(), self.world.lane_map(), ExpertRoute())
-        return ScoreBreakdown(float(np.clip(r.score, 0, 100)), dict(r.components))
+        return score_states(self.world.episode_states(), self.world.lane_map(), None)
 
 
 def action_to_trajectory(action: np.ndarray, obs) -> Trajectory:

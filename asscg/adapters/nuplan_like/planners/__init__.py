@@ -1,12 +1,12 @@
-"""Reference planners of the nuPlan-like world: ``expert`` (privileged PDM-Closed style), ``idm``,
-``constant_velocity``; :data:`PLANNERS` maps names to classes."""
+"""Reference planners of the nuPlan-like world: ``expert`` (privileged PDM-Closed style), ``idm`` (the world's
+lane-following driver, ``world/idm.py``), ``constant_velocity``; :data:`PLANNERS` maps names to classes."""
 
 from __future__ import annotations
 
+from ..world.idm import IDMPlanner
 from .base import Planner, PlannerAdapter
 from .constant_velocity import ConstantVelocityPlanner
 from .expert import ExpertPlanner
-from .idm import IDMPlanner
 
 PLANNERS: dict[str, type] = {
     "expert": ExpertPlanner,

@@ -18,8 +18,8 @@ recorded frame (the 2 s warm-up history, frames -20..-1, then the scored frames 
 
 Episode-level facts are JSON in the Parquet schema metadata under the key ``b"asscg"`` (see :func:`read_episode`).
 All positions [m], headings [rad] counter-clockwise from +x, velocities [m/s], accelerations [m/s^2], one world
-frame per scene. :func:`rescore_episode` rebuilds the scene's map from (type, seed, attempt) and re-scores a file
-with the metrics, which must reproduce the stored score.
+frame per scene. :func:`~asscg.adapters.nuplan_like.tools.episodes.rescore_episode` rebuilds the scene's map from
+(type, seed, attempt) and re-scores a file with the metrics, which must reproduce the stored score.
 """
 
 from __future__ import annotations
@@ -33,6 +33,10 @@ import numpy as np
 
 from asscg.core.io import atomic_write
 
+from .metrics import expert_route_lane_ids, score_states
+from .world.scenarios import GENERATOR_VERSION
+from .world.states import AgentStates, EgoStates, EpisodeStates
+
 SCHEMA_VERSION = 1
 META_KEY = b"asscg"
 METRIC_COLUMNS = ("ttc", "lim", "comf", "coll", "drivable", "direct", "prog")
@@ -44,7 +48,7 @@ def episode_filename(episode_id: str) -> str:
 
 
 def _schema():
-    import pyarrow as pa
+    import pyarrow as pa  # lazy (here and below): only writing or reading a file needs pyarrow
 
     f64, s = pa.float64(), pa.string()
     agent = pa.struct([("id", s), ("class", s), ("x", f64), ("y", f64), ("heading", f64), ("vx", f64),
@@ -91,18 +95,12 @@ def episode_table(benchmark: Any, episode_record: Any = None):
     metrics: dict[str, np.ndarray] = {}
     final: dict[str, Any] = {}
     if world.done:
-        from .metrics import score_episode
-        from .metrics.progress import expert_route_lane_ids
-        from .states import ExpertRoute
-
         rec = benchmark.expert_record(scenario)
         lane_map = world.lane_map()
-        result = score_episode(world.episode_states(), lane_map,
-                               ExpertRoute(expert_route_lane_ids(lane_map, rec.ego), rec.ego))
-        metrics = {k: np.asarray(result.per_frame[k], dtype=np.float64) for k in METRIC_COLUMNS}
-        final = {"score": float(np.clip(result.score, 0.0, 100.0)), "components": dict(result.components),
-                 "expert_attempt": int(rec.attempt), "expert_route_lane_ids": list(expert_route_lane_ids(lane_map,
-                                                                                                         rec.ego))}
+        scored = score_states(world.episode_states(), lane_map, rec.ego)
+        metrics = {k: scored.per_frame[k] for k in METRIC_COLUMNS}
+        final = {"score": scored.score, "components": dict(scored.components), "expert_attempt": int(rec.attempt),
+                 "expert_route_lane_ids": list(expert_route_lane_ids(lane_map, rec.ego))}
 
     cols: dict[str, list] = {name: [] for name in _schema().names}
     n_agents = len(world.agents)
@@ -143,7 +141,7 @@ def episode_table(benchmark: Any, episode_record: Any = None):
     meta = {
         "schema_version": SCHEMA_VERSION,
         "benchmark": "nuplan_like",
-        "generator_version": _generator_version(),
+        "generator_version": GENERATOR_VERSION,
         "episode_id": _record_field(episode_record, "episode_id", ""),
         "policy": _record_field(episode_record, "policy", ""),
         "rollout": _record_field(episode_record, "rollout", 0),
@@ -180,7 +178,7 @@ def _empty_table(episode_record: Any, why: str):
 
     result = _record_field(episode_record, "result")
     reason = str(_record_field(result, "reason", "") or "")
-    meta = {"schema_version": SCHEMA_VERSION, "benchmark": "nuplan_like", "generator_version": _generator_version(),
+    meta = {"schema_version": SCHEMA_VERSION, "benchmark": "nuplan_like", "generator_version": GENERATOR_VERSION,
             "episode_id": _record_field(episode_record, "episode_id", ""),
             "policy": _record_field(episode_record, "policy", ""),
             "rollout": _record_field(episode_record, "rollout", 0),
@@ -198,12 +196,6 @@ def _json_default(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
         return obj.tolist()
     return str(obj)
-
-
-def _generator_version() -> str:
-    from .scenarios import GENERATOR_VERSION
-
-    return GENERATOR_VERSION
 
 
 def save_episode(benchmark: Any, episode_record: Any, out_dir: str | Path) -> Path:
@@ -240,9 +232,7 @@ def read_episode(path: str | Path):
 
 
 def episode_states_from_table(table):
-    """:class:`~asscg.adapters.nuplan_like.states.EpisodeStates` of the scored rows (frames 0..T-1)."""
-    from .states import AgentStates, EgoStates, EpisodeStates
-
+    """:class:`~asscg.adapters.nuplan_like.world.states.EpisodeStates` of the scored rows (frames 0..T-1)."""
     d = table.filter(table.column("scored")).to_pydict()
     a = lambda k: np.asarray(d[k], dtype=np.float64)  # noqa: E731
     t = np.asarray(d["frame"], dtype=np.float64) * 0.1
@@ -263,29 +253,5 @@ def episode_states_from_table(table):
     return EpisodeStates(ego, agents, 0.1)
 
 
-def rescore_episode(path: str | Path, cache_dir: str | None = None) -> float:
-    """Re-score an episode file: rebuild its scene's map from (type, seed, attempt), take the expert rollout from
-    the expert cache (computing it if absent), and apply the metrics to the file's states. Returns 0-100."""
-    from .benchmark import NuplanLikeBenchmark
-    from .metrics import score_episode
-    from .metrics.progress import expert_route_lane_ids
-    from .scenarios import generate
-    from .states import ExpertRoute
-    from .world import lane_map_from_lanes, sample_network
-    from asscg.core.protocols import Scenario
-
-    table, meta = read_episode(path)
-    if meta.get("generator_version") != _generator_version():
-        raise ValueError(f"{path}: generator_version {meta.get('generator_version')!r} differs from the code's "
-                         f"{_generator_version()!r}; the scene cannot be rebuilt")
-    setup = generate(meta["scenario_type"], int(meta["seed"]), int(meta["attempt"]))
-    lane_map = lane_map_from_lanes(sample_network(setup), setup)
-    bench = NuplanLikeBenchmark(cache_dir=cache_dir)
-    rec = bench.expert_record(Scenario(meta["scene_id"], meta["scenario_type"], int(meta["seed"]), "rescore"))
-    result = score_episode(episode_states_from_table(table), lane_map,
-                           ExpertRoute(expert_route_lane_ids(lane_map, rec.ego), rec.ego))
-    return float(np.clip(result.score, 0.0, 100.0))
-
-
 __all__ = ["SCHEMA_VERSION", "save_episode", "episode_table", "read_episode", "episode_states_from_table",
-           "rescore_episode", "episode_filename"]
+           "episode_filename"]

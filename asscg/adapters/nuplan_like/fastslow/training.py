@@ -18,7 +18,8 @@ fresh or cached latent is worth; the guided decoding includes the guided mode (a
 Datasets are cached per generator version under ``$ASSCG_CACHE/nuplan_like/fastslow_data/<GENERATOR_VERSION>/``,
 so a generator bump regenerates them. Run::
 
-    python -m asscg.adapters.nuplan_like.fast_train [--config configs/nuplan_like/fast_planner.yaml] [key=value ...]
+    python -m asscg.adapters.nuplan_like.fastslow.training [--config configs/nuplan_like/fast_planner.yaml] \
+        [key=value ...]
 """
 
 from __future__ import annotations
@@ -31,24 +32,25 @@ import logging
 import os
 import tempfile
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch.nn import functional as F
 
+from asscg.core.checkpoint import load_checkpoint, read_checkpoint_meta
 from asscg.core.config import load_config
 from asscg.core.protocols import Scenario
 
+from ..benchmark import NuplanLikeBenchmark
+from ..manifests import SPLIT_SEED_BASE, ManifestError, seeds_split
+from ..paths import cache_root
+from ..planners.expert import ExpertPlanner
+from ..world.scenarios import GENERATOR_VERSION
 from . import features as fx
-from .benchmark import NuplanLikeBenchmark, cache_root
-from .fast_model import FastPlanner, FastPlannerConfig, to_torch
-from asscg.core.checkpoint import load_checkpoint, read_checkpoint_meta
-
-from .fastslow import OUT_SCALE, DEFAULT_WEIGHTS, FastSlowAdapter, model_meta, route_frame_target, save_fast_planner
-from .planners.expert import ExpertPlanner
-from .scenarios import GENERATOR_VERSION
+from .adapter import DEFAULT_WEIGHTS, OUT_SCALE, FastSlowAdapter, model_meta, route_frame_target, save_fast_planner
+from .fast_model import FastPlanner, FastPlannerConfig, slow_plan_anchor, to_torch
 from .slow_planner import GUIDANCE_DIM, DeliberativePlanner, encode_decision
 
 log = logging.getLogger("asscg")
@@ -163,8 +165,6 @@ def _save_npz(path: Path, arrays: dict) -> None:
 def split_scenes(split: str, max_per_type: int | None) -> list[Scenario]:
     """The scenes of a split from its manifest; ``train`` / ``val`` fall back to the same seeds generated from the
     split's seed base while a manifest is being rebuilt for a new generator version (it lists exactly those)."""
-    from .splits import SPLIT_SEED_BASE, ManifestError, seeds_split
-
     bench = NuplanLikeBenchmark(max_per_type=max_per_type)
     try:
         return list(bench.scenarios(split))
@@ -339,8 +339,6 @@ def offline_ade(model: FastPlanner, data: dict, guided: bool, latent: np.ndarray
 
 def anchor_ade(data: dict) -> float:
     """The slow plan alone (read back from its fresh latent) against the expert plan [m], for reference."""
-    from .fast_model import slow_plan_anchor
-
     a = slow_plan_anchor(torch.as_tensor(data["latent"]))
     return float(((a[..., :2] - torch.as_tensor(data["target"])[..., :2]) * torch.tensor(OUT_SCALE)).norm(dim=-1)
                  .mean())
@@ -357,8 +355,6 @@ def with_age_input(model: FastPlanner, age_gate: bool = False) -> FastPlanner:
     """The same planner with ``age_input`` (and ``age_gate``): every weight copied, the adapter's new age column
     zero (so at the start of stage (iii) it reads a latent exactly as before; the age gate starts near 1). Stage (i)
     never uses the guidance path, so its weights and cache do not depend on the age input."""
-    from dataclasses import replace
-
     aged = FastPlanner(replace(model.cfg, age_input=True, age_gate=age_gate))
     state = model.state_dict()
     w = state["guidance_adapter.0.weight"]
