@@ -1,16 +1,14 @@
-"""Built-in benchmark suites, registered lazily: their heavy modules are imported only when used."""
+"""Built-in suites (``BENCHMARKS``) and adapters (``ADAPTERS``). The entries come from light modules; each
+suite imports its heavy parts only when it is built."""
 
 from __future__ import annotations
 
-from .core.registry import BENCHMARKS
+from .adapters.nuplan_like import suite as _nuplan_like
+from .core.registry import ADAPTERS, BENCHMARKS
 
-
-@BENCHMARKS.register("nuplan_like")
-def nuplan_like(**options):
-    """Closed loop, 10 Hz, 150 frames, the 14 nuPlan scenario types on highway-env (``asscg.adapters.nuplan_like``)."""
-    from .adapters.nuplan_like.suite import make_suite
-
-    return make_suite(**options)
+BENCHMARKS.add("nuplan_like", _nuplan_like.NUPLAN_LIKE)
+ADAPTERS.add("nuplan_like.fastslow", _nuplan_like.FAST_SLOW)
+ADAPTERS.add("nuplan_like.untrained", _nuplan_like.UNTRAINED)
 
 
 @BENCHMARKS.register("navsim_like")

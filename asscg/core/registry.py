@@ -5,10 +5,10 @@ not registered may also be
 
 * a dotted path ``package.module:attr`` (or ``package.module.attr``), imported on demand;
 * a file path ``path/to/file.py:attr``, loaded on demand (for plug-ins kept outside any package);
-* an alias listed in a plug-ins file (YAML mapping ``kind -> {name: spec}``): the file named by the
-  ``ASSCG_PLUGINS`` environment variable, else ``configs/plugins.yaml`` of the working directory, else that of
-  the repository asscg was installed from. Relative ``file.py`` paths in it are read from the file's folder, so
-  aliases work from any working directory.
+* an alias listed in a plug-ins file (YAML mapping ``kind -> {name: spec}``): ``configs/plugins.yaml`` of the
+  working directory (else that of the repository asscg was installed from), plus the files named by the
+  ``ASSCG_PLUGINS`` environment variable (``os.pathsep``-separated; their aliases win). Relative ``file.py``
+  paths in a plug-ins file are read from that file's folder, so aliases work from any working directory.
 
 Built-in entries live in modules that are imported lazily on the first lookup, so heavy adapters cost nothing
 until they are used.
@@ -32,11 +32,16 @@ DEFAULT_PLUGINS_FILE = Path("configs") / "plugins.yaml"
 _REPO_PLUGINS_FILE = Path(__file__).resolve().parents[2] / DEFAULT_PLUGINS_FILE
 
 
-def plugins_file() -> Path:
-    """The plug-ins file in force (it may not exist)."""
-    if os.environ.get(PLUGINS_ENV):
-        return Path(os.environ[PLUGINS_ENV])
-    return DEFAULT_PLUGINS_FILE if DEFAULT_PLUGINS_FILE.is_file() else _REPO_PLUGINS_FILE
+def plugins_files() -> list[Path]:
+    """The plug-ins files in force, later ones winning: the project's, then those of ``ASSCG_PLUGINS``."""
+    files = [DEFAULT_PLUGINS_FILE if DEFAULT_PLUGINS_FILE.is_file() else _REPO_PLUGINS_FILE]
+    for item in os.environ.get(PLUGINS_ENV, "").split(os.pathsep):
+        if item:
+            path = Path(item)
+            if not path.is_file():
+                raise RegistryError(f"plug-ins file {path} (from ${PLUGINS_ENV}) does not exist")
+            files.append(path)
+    return files
 
 
 class RegistryError(KeyError):
@@ -87,16 +92,18 @@ def _anchored(spec: str, folder: Path) -> str:
 
 
 def _plugin_aliases(kind: str) -> dict[str, str]:
-    path = plugins_file()
-    if not path.is_file():
-        return {}
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise RegistryError(f"plug-ins file {path} is not valid YAML: {exc}") from exc
-    if not isinstance(data, dict) or not isinstance(data.get(kind, {}), dict):
-        raise RegistryError(f"plug-ins file {path}: expected a mapping kind -> {{name: spec}}, field {kind!r}")
-    return {str(k): _anchored(str(v), path.resolve().parent) for k, v in (data.get(kind) or {}).items()}
+    aliases: dict[str, str] = {}
+    for path in plugins_files():
+        if not path.is_file():
+            continue
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise RegistryError(f"plug-ins file {path} is not valid YAML: {exc}") from exc
+        if not isinstance(data, dict) or not isinstance(data.get(kind, {}), dict):
+            raise RegistryError(f"plug-ins file {path}: expected a mapping kind -> {{name: spec}}, field {kind!r}")
+        aliases.update({str(k): _anchored(str(v), path.resolve().parent) for k, v in (data.get(kind) or {}).items()})
+    return aliases
 
 
 class Registry(Generic[T]):

@@ -295,7 +295,17 @@ class SyntheticBenchmark:
         view = pr.wrong_z[t] if pr.glitch[t] else pr.z[t]
         return slow_latent(self.W_latent, view.astype(np.float32))  # exactly what the observation carries
 
-    def _estimate(self, latent: np.ndarray) -> np.ndarray:
+    def plan(self, latent: np.ndarray | None) -> "SyntheticPlan":
+        """The plan of a fast planner that follows ``latent`` (``None``: no guidance, worth ``drop_value``)."""
+        if latent is None:
+            return SyntheticPlan(None, -1)
+        return SyntheticPlan(self.estimate(latent), _latent_key(latent))
+
+    def slow_answer(self, obs: "SyntheticObservation") -> np.ndarray:
+        """The slow planner's latent for what it perceives in ``obs`` (wrong during a glitch)."""
+        return slow_latent(self.W_latent, obs.slow_view)
+
+    def estimate(self, latent: np.ndarray) -> np.ndarray:
         return self.pinv_latent @ np.asarray(latent, np.float64)
 
 
@@ -349,7 +359,7 @@ class SyntheticAdapter:
         x = obs.tokens * obs.mask[:, None]
         difficulty = 0.0 if obs.prev_tokens is None else float(np.abs(x - obs.prev_tokens).mean())
         own = self.pinv_token @ obs.tokens[0].astype(np.float64)
-        estimate = None if guidance is None else self.bench._estimate(guidance.latent)
+        estimate = None if guidance is None else self.bench.estimate(guidance.latent)
         uncertainty = 1.0 if estimate is None else float(np.linalg.norm(own - estimate))
         return GateCues(signals={"difficulty": difficulty, "uncertainty": uncertainty}, source=self.name)
 
@@ -361,15 +371,13 @@ class SyntheticAdapter:
         for _ in range(self.bench.params.slow_work):
             v = m @ v
             v /= np.linalg.norm(v)
-        latent = slow_latent(self.bench.W_latent, obs.slow_view)
+        latent = self.bench.slow_answer(obs)
         return Guidance(latent, f"regime {np.round(obs.slow_view, 2).tolist()}",
                         time.perf_counter() - t0, self.name)
 
     def plan_fast(self, obs: SyntheticObservation, tokens: SceneTokens,
                   guidance: BufferedGuidance | None) -> SyntheticPlan:
-        if guidance is None:
-            return SyntheticPlan(None, -1)
-        return SyntheticPlan(self.bench._estimate(guidance.latent), _latent_key(guidance.latent))
+        return self.bench.plan(None if guidance is None else guidance.latent)
 
 
 class OptimumPolicy:

@@ -17,6 +17,7 @@ The world is deterministic given the scene, so ``reset``'s rollout ``seed`` does
 
 from __future__ import annotations
 
+import copy
 import os
 import tempfile
 from dataclasses import dataclass, replace
@@ -29,6 +30,7 @@ from asscg.core.protocols import Scenario, ScoreBreakdown, ShapingTerms, StepOut
 
 from . import episode_file
 from .manifests import load_manifest, seeds_split
+from .options import NuplanLikeConfig
 from .metrics import score_states, shaping_terms
 from .paths import cache_root
 from .planners.expert import ExpertPlanner
@@ -37,30 +39,6 @@ from .world.observation import Observation, PrivilegedState, build_observation, 
 from .world.states import EgoStates
 from .world.trajectory import Trajectory, TrajectoryError
 from .world.world import N_FRAMES, REJECT_RADIUS_M, NuplanLikeWorld
-
-
-@dataclass(frozen=True)
-class NuplanLikeConfig:
-    """Benchmark options.
-
-    Attributes:
-        simulation_frequency: physics rate [Hz], 10 or 20.
-        cache_dir: expert-rollout cache folder (default ``cache_root() / "nuplan_like" / "expert"``).
-        use_cache: read/write the expert cache (False: recompute in memory, per process).
-        reject_background_collisions: regenerate scenes whose background vehicles collide near the ego.
-        max_attempts: attempts per seed before accepting a scene anyway (flagged in its record).
-        manifest_dir: folder of ``train.json`` / ``val.json`` / ``hard20.json`` (default: the repository's
-            ``configs/nuplan_like/manifests``).
-        max_per_type: keep only the first N scenes of each type of a split.
-    """
-
-    simulation_frequency: int = 10
-    cache_dir: str | None = None
-    use_cache: bool = True
-    reject_background_collisions: bool = True
-    max_attempts: int = 8
-    manifest_dir: str | None = None
-    max_per_type: int | None = None
 
 
 @dataclass
@@ -192,6 +170,12 @@ class NuplanLikeBenchmark:
         components = {"speed": float(snap.ego_speed), "red_light_violations": float(len(world.red_light_violations)),
                       "background_collisions": float(len(world.background_collisions))}
         return StepOutcome(build_observation(world), world.done, components, {"frame": world.frame})
+
+    def fork(self) -> "NuplanLikeBenchmark":
+        """An independent copy continuing from the current frame: its own world, the shared expert cache."""
+        twin = copy.copy(self)
+        twin.world = copy.deepcopy(self.world)
+        return twin
 
     def privileged_state(self) -> PrivilegedState:
         """The oracle view of the current frame (all agents, scripted futures, light phases)."""

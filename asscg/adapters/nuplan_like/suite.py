@@ -1,50 +1,68 @@
-"""The ``nuplan_like`` registry entry: the closed-loop benchmark, its reference planners and gate defaults."""
+"""The ``nuplan_like`` registry entry: the closed-loop benchmark, its fast-slow adapter and reference planners.
+
+``NUPLAN_LIKE`` (a :class:`~asscg.core.suite.SuiteFactory`) takes :class:`~.options.NuplanLikeConfig` as
+``benchmark.options`` and builds the suite on first use; the heavy modules (highway-env, torch) are imported
+only then. Its own adapter is :class:`~asscg.adapters.nuplan_like.fastslow.adapter.FastSlowAdapter` (the
+GameFormer-style fast planner with the deliberative slow planner; ``benchmark.adapter_options`` reach it);
+``benchmark.adapter=<spec>`` swaps in another one. Reference planners (``eval.planners`` / ``--planner``):
+``expert`` (privileged), ``idm``, ``constant_velocity``.
+"""
 
 from __future__ import annotations
 
 from typing import Any
 
-from .benchmark import NuplanLikeBenchmark, NuplanLikeConfig
-from .planners import PLANNERS, PlannerAdapter, make_planner
+from asscg.core.actions import QCD_SPACE
+from asscg.core.protocols import Capability, Suite, SuiteKind, SuiteSplits
+from asscg.core.suite import AdapterEntry, SuiteFactory
+
+from .options import NuplanLikeConfig
 
 
-class NuplanLikeSuite:
-    """Benchmark + reference planners (``asscg eval --benchmark nuplan_like --planner expert,idm``).
+def build_suite(options: NuplanLikeConfig) -> Suite:
+    from .benchmark import NuplanLikeBenchmark
+    from .planners import PLANNERS, PlannerAdapter, make_planner
 
-    The AsyncDriver-style fast-slow adapter (``adapter``,
-    :class:`~asscg.adapters.nuplan_like.fastslow.adapter.FastSlowAdapter`) is the GameFormer-style fast planner
-    with the deliberative slow planner; ``benchmark.adapter=<spec>`` swaps in another one.
-    """
+    bench = NuplanLikeBenchmark(options)
 
-    kind = "closed_loop"
-    name = "nuplan_like"
+    def planner(name: str):
+        def make() -> tuple[Any, bool]:
+            p = make_planner(name)
+            return PlannerAdapter(p, privileged_source=bench.privileged_state), bool(p.privileged)
+        return make
 
-    def __init__(self, **options: Any):
-        self.benchmark = NuplanLikeBenchmark(NuplanLikeConfig(**options))
-        self._adapter = None
-        self.extra_policies: dict[str, Any] = {}
-        self.policy_params: dict[str, dict[str, Any]] = {}
-        self.runtime_defaults: dict[str, Any] = {}
-        self.planners = sorted(PLANNERS)
-
-    @property
-    def adapter(self):
-        if self._adapter is None:
-            # The default fast-slow adapter (built on first use: it loads the fast planner's weights).
-            from .fastslow.adapter import FastSlowAdapter
-
-            self._adapter = FastSlowAdapter(self.benchmark)
-        return self._adapter
-
-    @adapter.setter
-    def adapter(self, value) -> None:
-        self._adapter = value
-
-    def planner_adapter(self, name: str):
-        """(adapter, privileged) for a reference planner run alone."""
-        planner = make_planner(name)
-        return PlannerAdapter(planner, privileged_source=self.benchmark.privileged_state), bool(planner.privileged)
+    return Suite(
+        name="nuplan_like", kind=SuiteKind.CLOSED_LOOP, space=QCD_SPACE, benchmark=bench,
+        make_adapter=lambda **adapter_options: _fast_slow(bench, **adapter_options),
+        planners={name: planner(name) for name in sorted(PLANNERS)},
+        capabilities=frozenset({Capability.PRIVILEGED_STATE, Capability.FORK, Capability.SAVE_EPISODE}),
+        splits=SuiteSplits(train="train", val="val", test="hard20"),
+    )
 
 
-def make_suite(**options: Any) -> NuplanLikeSuite:
-    return NuplanLikeSuite(**options)
+def _fast_slow(benchmark: Any = None, **options: Any):
+    from .fastslow.adapter import FastSlowAdapter
+
+    return FastSlowAdapter(benchmark, **options)
+
+
+def _untrained(benchmark: Any = None, **options: Any):
+    from .fastslow.adapter import make_untrained_adapter
+
+    return make_untrained_adapter(benchmark, **options)
+
+
+def _commands():
+    from .cli import app
+
+    return app
+
+
+NUPLAN_LIKE = SuiteFactory(
+    "nuplan_like", NuplanLikeConfig, build_suite, commands=_commands,
+    summary="closed loop, 10 Hz, 150 frames, the 14 nuPlan scenario types on highway-env, nuPlan closed-loop score",
+    test_options={"max_per_type": 1},
+)
+FAST_SLOW = AdapterEntry("nuplan_like", _fast_slow, "AsyncDriver-style: learned fast planner + deliberative slow planner")
+UNTRAINED = AdapterEntry("nuplan_like", _untrained,
+                         "the fast-slow planner with random weights and a budget-0 slow planner (tests, smoke runs)")

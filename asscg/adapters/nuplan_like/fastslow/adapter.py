@@ -3,11 +3,14 @@
 * ``encode(obs)``: :func:`~asscg.adapters.nuplan_like.fastslow.features.featurize` (40 m view) -> the
   :class:`~asscg.adapters.nuplan_like.fastslow.fast_model.VectorEncoder` -> ``SceneTokens`` [N_TOKENS, d_model] + mask.
   Observations with NaN/inf raise ``ContractError`` naming the field (the runner records the episode as failed).
-* ``cues``: ``difficulty`` (agents within 20 m of the ego and non-green lights in the fast view) and
-  ``uncertainty`` (normalised entropy of the previous frame's mode scores); both in [0, 1].
+* ``cues``: the gate's extra inputs, off by default (the paper's gate reads temporal context, buffer similarity
+  and elapsed time; ``cues=("difficulty", "uncertainty")`` is its confidence ablation). The two scalars are
+  always offered as signals for the hand-designed rows: ``difficulty`` (agents within 20 m of the ego and
+  non-green lights in the fast view) and ``uncertainty`` (normalised entropy of the unguided fast planner's
+  mode probabilities at this frame); both in [0, 1] and pure functions of the frame.
 * ``query_slow``: the :class:`~asscg.adapters.nuplan_like.fastslow.slow_planner.DeliberativePlanner` -> ``Guidance``
-  (latent [32], intent, measured compute time). If it raises, the core runner falls back to CACHE (within
-  the reuse age) or DROP and records the error; the control loop never stops.
+  (latent [32], intent, measured compute time, and the decision itself as the payload). If it raises, the core
+  falls back to CACHE (within the reuse age) or DROP and records the error; the control loop never stops.
 * ``plan_fast``: the decoder with the guidance latent injected (``None`` = the null vector: the injection path
   is skipped); with a latent the decoder adds the guided mode (a residual on the slow plan the latent encodes,
   see ``fast_model``); the best-scored of the modes (progress along the route and lateral offset per 0.5 s, see
@@ -28,14 +31,14 @@ import numpy as np
 import torch
 
 from asscg.core.checkpoint import load_checkpoint, read_checkpoint_meta, save_checkpoint
-from asscg.core.protocols import ContractError, GateCues, Guidance, Scenario, SceneTokens
+from asscg.core.protocols import BufferedGuidance, ContractError, GateCues, Guidance, Scenario, SceneTokens
 
 from ..paths import CONFIG_DIR
 from ..world.observation import Observation, project
 from ..world.trajectory import Trajectory
 from . import features as fx
 from .fast_model import N_STEPS, STEP_S, FastPlanner, FastPlannerConfig, batch_one
-from .slow_planner import GUIDANCE_DIM, DeliberativePlanner, SlowDecision, SlowPlannerTimer, encode_decision
+from .slow_planner import GUIDANCE_DIM, DeliberativePlanner, SlowPlannerTimer, encode_decision
 
 ADAPTER_NAME = "nuplan_like_fastslow"
 MODEL_KIND = "nuplan_like_fast_planner"
@@ -125,15 +128,17 @@ class FastSlowAdapter:
             replaying the latent as it was answered. Fresh guidance is unchanged.
         guidance_horizon_s: a cached latent older than this [s] is presented as the null vector (the plan it
             encodes has run out); ``None``: never.
+        cues: which of the signals ("difficulty", "uncertainty") also enter the gate's cue vector, in this order
+            of the tuple; default none (the paper's gate).
     """
 
     name = ADAPTER_NAME
     guidance_dim = GUIDANCE_DIM
-    cue_dim = 2
+    CUE_NAMES = ("difficulty", "uncertainty")
 
     def __init__(self, benchmark: Any = None, weights: str | Path | None = DEFAULT_WEIGHTS, slow_budget: int = 2,
                  slow: DeliberativePlanner | None = None, model: FastPlanner | None = None, seed: int = 0,
-                 reanchor: bool = False, guidance_horizon_s: float | None = None):
+                 reanchor: bool = False, guidance_horizon_s: float | None = None, cues: tuple[str, ...] = ()):
         if model is None:
             if weights is None:
                 torch.manual_seed(seed)
@@ -144,58 +149,41 @@ class FastSlowAdapter:
         self.token_dim = model.cfg.d_model
         self.slow = slow or DeliberativePlanner(budget=slow_budget)
         self._timer = SlowPlannerTimer(self.slow)
-        self._uncertainty = 0.0
-        self._difficulty = 0.0
-        self.last_decision = None
+        unknown = [c for c in cues if c not in self.CUE_NAMES]
+        if unknown or len(set(cues)) != len(cues):
+            raise ValueError(f"{self.name}: cues must be distinct names from {self.CUE_NAMES}, got {tuple(cues)}")
+        self.cue_names = tuple(cues)
+        self.cue_dim = len(self.cue_names)
         self.reanchor = bool(reanchor)
         if guidance_horizon_s is not None and not guidance_horizon_s > 0:
             raise ValueError(f"{self.name}: guidance_horizon_s must be > 0 or None, got {guidance_horizon_s!r}")
         self.guidance_horizon_s = guidance_horizon_s
-        # latent bytes -> (frame of its query, the decision it encodes): for the age input and re-anchoring
-        self._issued: dict[bytes, tuple[int, SlowDecision]] = {}
 
     # -- contract ------------------------------------------------------------------------------------------------
     def reset(self, scenario: Scenario) -> None:
-        self._uncertainty = 0.0
-        self._difficulty = 0.0
-        self.last_decision = None
-        self._issued = {}
+        pass  # no per-episode state: the buffer hands back each guidance with its age and decision
 
     def fork(self) -> "FastSlowAdapter":
-        """A copy with its own per-episode state, sharing the (read-only) networks."""
-        twin = copy.copy(self)
-        twin._issued = dict(self._issued)
-        return twin
+        """A copy for re-simulation; it shares the (read-only) networks and keeps no per-episode state."""
+        return copy.copy(self)
 
     @torch.no_grad()
     def encode(self, observation: Observation) -> SceneTokens:
         feats = fx.featurize(observation)
         tokens, mask = self.model.encoder(batch_one(feats))
-        tok = SceneTokens(tokens[0].numpy(), mask[0].numpy(), source=self.name)
-        self._difficulty = _difficulty(feats)
-        return tok
+        # the features ride along: the difficulty signal reads them
+        return SceneTokens(tokens[0].numpy(), mask[0].numpy(), source=self.name, payload=feats)
 
-    def cues(self, observation: Observation, tokens: SceneTokens) -> GateCues:
-        diff = self._difficulty
-        vec = np.array([diff, self._uncertainty], np.float32)
-        return GateCues(vec, {"difficulty": float(diff), "uncertainty": float(self._uncertainty)}, source=self.name)
+    def cues(self, observation: Observation, tokens: SceneTokens, guidance: BufferedGuidance | None) -> GateCues:
+        _, probs = self.plan_modes(tokens, None)
+        ent = -(probs * np.log(np.maximum(probs, 1e-9))).sum() / np.log(len(probs))
+        signals = {"difficulty": _difficulty(tokens.payload), "uncertainty": float(np.clip(ent, 0.0, 1.0))}
+        vec = np.array([signals[c] for c in self.cue_names], np.float32)
+        return GateCues(vec, signals, source=self.name)
 
     def query_slow(self, observation: Observation, tokens: SceneTokens) -> Guidance:
         z, intent, compute_s, dec = self._timer(observation)
-        self.last_decision = dec
-        # the guidance's age is counted from the frame it was queried at (as the core buffer counts it)
-        self._issued[np.asarray(z, np.float32).tobytes()] = (int(observation.frame), dec)
-        return Guidance(z, intent, compute_s, source=self.name)
-
-    def guidance_age(self, observation: Observation, guidance: np.ndarray | None) -> int:
-        """Frames since ``guidance`` was queried by this adapter in this episode; 0 for a latent it did not
-        produce (e.g. one handed in by a test or another planner)."""
-        issued = self._issued_record(guidance)
-        return 0 if issued is None else max(0, int(observation.frame) - issued[0])
-
-    def _issued_record(self, guidance: np.ndarray | None) -> tuple[int, SlowDecision] | None:
-        """(query frame, decision) of a latent this adapter answered in this episode, else None."""
-        return None if guidance is None else self._issued.get(np.asarray(guidance, np.float32).tobytes())
+        return Guidance(z, intent, compute_s, source=self.name, payload=dec)
 
     def check_guidance(self, guidance: np.ndarray | None) -> np.ndarray | None:
         if guidance is None:
@@ -220,17 +208,15 @@ class FastSlowAdapter:
                                          torch.tensor([float(age)]))
         return traj[0].numpy(), torch.softmax(logits[0], -1).numpy()
 
-    def plan_fast(self, observation: Observation, tokens: SceneTokens, guidance: np.ndarray | None) -> Trajectory:
-        needs_age = self.model.cfg.age_input or self.reanchor or self.guidance_horizon_s is not None
-        issued = self._issued_record(guidance) if needs_age else None  # age-blind, replaying weights skip it
-        age = 0 if issued is None else max(0, int(observation.frame) - issued[0])
+    def plan_fast(self, observation: Observation, tokens: SceneTokens,
+                  guidance: BufferedGuidance | None) -> Trajectory:
+        """The best mode of the decoder given the buffered guidance (``None``: the null vector)."""
+        latent, age = (None, 0) if guidance is None else (guidance.latent, int(guidance.age))
         if self.guidance_horizon_s is not None and age * FRAME_S > self.guidance_horizon_s:
-            guidance, age = None, 0
-        elif self.reanchor and age > 0:
-            guidance = encode_decision(issued[1], observation, elapsed_s=age * FRAME_S)
-        traj, probs = self.plan_modes(tokens, guidance, age if self.model.cfg.age_input else 0)
-        ent = -(probs * np.log(np.maximum(probs, 1e-9))).sum() / np.log(len(probs))
-        self._uncertainty = float(np.clip(ent, 0.0, 1.0))
+            latent, age = None, 0
+        elif self.reanchor and age > 0 and guidance.payload is not None:
+            latent = encode_decision(guidance.payload, observation, elapsed_s=age * FRAME_S)
+        traj, probs = self.plan_modes(tokens, latent, age if self.model.cfg.age_input else 0)
         return route_frame_trajectory(observation, traj[int(np.argmax(probs))])
 
 

@@ -11,7 +11,7 @@ from typing import Any, Callable, Protocol, runtime_checkable
 
 import numpy as np
 
-from asscg.core.protocols import GateCues, Guidance, Scenario, SceneTokens
+from asscg.core.protocols import BufferedGuidance, GateCues, Guidance, Scenario, SceneTokens
 
 from ..world.trajectory import Trajectory
 
@@ -60,13 +60,13 @@ class PlannerAdapter:
     def encode(self, observation: Any) -> SceneTokens:
         return SceneTokens(np.zeros((1, self.token_dim), np.float32), np.ones(1, bool), source=self.name)
 
-    def cues(self, observation: Any, tokens: SceneTokens) -> GateCues:
+    def cues(self, observation: Any, tokens: SceneTokens, guidance: BufferedGuidance | None) -> GateCues:
         return GateCues(source=self.name)
 
     def query_slow(self, observation: Any, tokens: SceneTokens) -> Guidance:
         return Guidance(np.zeros(self.guidance_dim, np.float32), intent="", source=self.name)
 
-    def plan_fast(self, observation: Any, tokens: SceneTokens, guidance: np.ndarray | None) -> Trajectory:
+    def plan_fast(self, observation: Any, tokens: SceneTokens, guidance: BufferedGuidance | None) -> Trajectory:
         if self.planner.privileged:
             return self.planner.plan(self.privileged_source())
         return self.planner.plan(observation)

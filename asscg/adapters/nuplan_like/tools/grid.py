@@ -29,7 +29,7 @@ from asscg.core.data import read_table, write_table
 from asscg.core.executor import make_executor
 from asscg.core.io import atomic_write_json
 from asscg.core.protocols import Scenario
-from asscg.core.tasks import EpisodeTask, PolicySpec, run_task
+from asscg.core.tasks import EpisodeTask, PolicySpec, SuiteRef, run_task
 
 STRIDES = (1, 3, 5, 10, 20, 50, 100)
 SCHEDULES = tuple(f"every_{k}" for k in STRIDES) + ("never", "first_then_cache")
@@ -99,8 +99,8 @@ def run_grid(scenes: Sequence[Scenario], out: str | Path, *, schedules: Sequence
     try:
         for i in range(0, len(todo), chunk):
             batch = todo[i:i + chunk]
-            tasks = [EpisodeTask("nuplan_like", dict(suite_options or {}), adapter, PolicySpec("fixed", s), sc, 0, 0,
-                                 dict(runtime or {})) for sc, s in batch]
+            ref = SuiteRef("nuplan_like", dict(suite_options or {}), adapter)
+            tasks = [EpisodeTask(ref, PolicySpec("fixed", s), sc, 0, 0, dict(runtime or {})) for sc, s in batch]
             eps = ex.map(run_task, tasks, desc=f"grid {i}/{len(todo)}")
             write_table(parts / f"part-{n_part:05d}.parquet", [_row(ep, sc, s) for ep, (sc, s) in zip(eps, batch)])
             n_part += 1

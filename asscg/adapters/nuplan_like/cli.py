@@ -1,0 +1,124 @@
+"""``asscg nuplan-like ...``: the suite's own tools (mounted by the generic CLI from ``SuiteFactory.commands``).
+
+``grid`` (every scene under every fixed schedule), ``intervals`` (equivalent / effective / failure intervals by
+re-simulation) and ``render`` (a top-down video of one episode). This module stays light: each command imports
+what it needs when it runs.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+app = typer.Typer(no_args_is_help=True, add_completion=False, help="nuplan_like tools: grid, intervals, render.")
+
+THREADS_OPT = typer.Option(1, "--threads", help="torch threads in this process (workers always use 1)")
+
+
+def _fail(message: str) -> None:
+    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
+    raise typer.Exit(2)
+
+
+def _setup(threads: int) -> None:
+    import logging
+
+    import torch
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
+    torch.set_num_threads(max(1, threads))
+
+
+def _scene_arg(item: str):
+    from asscg.core.protocols import Scenario
+
+    if "/" not in item:
+        _fail(f"--scene must be TYPE/SEED, got {item!r}")
+    stype, seed = item.rsplit("/", 1)
+    try:
+        return Scenario(item, stype, int(seed))
+    except ValueError:
+        _fail(f"--scene seed must be an integer, got {seed!r}")
+
+
+def _split_scenes(split: str, max_per_type: Optional[int]):
+    from .fastslow.training import split_scenes
+
+    try:
+        return split_scenes(split, max_per_type)
+    except (KeyError, ValueError) as exc:
+        _fail(str(exc))
+
+
+@app.command()
+def render(out: Path = typer.Option(..., "--out", "-o", help="output video (.gif, or .mp4 with ffmpeg)"),
+           scene: str = typer.Option(..., "--scene", help="scene id TYPE/SEED, e.g. changing_lane/3"),
+           planner: str = typer.Option("idm", "--planner", help="reference planner"),
+           frames: Optional[int] = typer.Option(None, "--frames", help="render only the first N frames")):
+    """Top-down video of one episode of a reference planner."""
+    from .tools.render import render_episode
+
+    sc = _scene_arg(scene)
+    typer.echo(f"wrote {render_episode(sc.scenario_type, sc.seed, planner, out, n_frames=frames)}")
+
+
+@app.command()
+def grid(out: Path = typer.Option(..., "--out", "-o", help="output directory"),
+         split: str = typer.Option("hard20", "--split", help="split name, manifest path or seeds:N"),
+         max_per_type: Optional[int] = typer.Option(None, "--max-per-type", help="first N scenes per type"),
+         executor: str = typer.Option("local", "--executor", help="local | ray | serial"),
+         workers: int = typer.Option(1, "--workers", help="executor workers"),
+         threads: int = THREADS_OPT):
+    """Fixed-schedule grid: every scene under every_K (K in 1,3,5,10,20,50,100), never, first_then_cache (resumes)."""
+    from .tools.grid import print_summary, run_grid
+
+    _setup(threads)
+    summary = run_grid(_split_scenes(split, max_per_type), out, executor=executor, workers=workers)
+    print_summary(summary)
+    typer.echo(f"wrote {out / 'grid.parquet'} and {out / 'grid_summary.json'}")
+
+
+@app.command()
+def intervals(scene: Optional[list[str]] = typer.Option(None, "--scene", help="TYPE/SEED (repeatable)"),
+              out: Path = typer.Option(Path("intervals"), "--out", "-o", help="output directory"),
+              split: Optional[str] = typer.Option(None, "--split", help="analyse a split instead of --scene"),
+              max_per_type: Optional[int] = typer.Option(None, "--max-per-type", help="first N scenes per type"),
+              base: str = typer.Option("every_10", "--base", help="base schedule (policy row)"),
+              tau_sim: float = typer.Option(0.95, "--tau-sim", help="equivalence threshold (cosine)"),
+              tau_perf: float = typer.Option(1.0, "--tau-perf", help="failure threshold [score points]"),
+              every: int = typer.Option(5, "--every", help="candidate frame spacing [frames]"),
+              executor: str = typer.Option("local", "--executor", help="serial | local | ray"),
+              workers: int = typer.Option(1, "--workers", help="parallel scenes"),
+              timelines: bool = typer.Option(True, "--timelines/--no-timelines", help="draw one PNG per scene"),
+              prune: bool = typer.Option(False, "--prune/--no-prune",
+                                         help="skip rollouts that cannot be failures (their delta is NaN)"),
+              reuse: Optional[Path] = typer.Option(None, "--reuse",
+                                                   help="earlier --out whose deltas to take over (coarser --every)"),
+              threads: int = THREADS_OPT):
+    """Equivalent / effective / failure intervals of episodes (paper 3.2); prints them and draws timelines.
+
+    Scenes are analysed through the executor and each is saved to OUT/scenes/ when done, so a rerun resumes;
+    ``--reuse`` refines an earlier run's candidate grid at the cost of the new candidates only."""
+    from .tools.intervals import IntervalConfig, analyse_scenes, draw_timeline, format_intervals, save
+
+    _setup(threads)
+    scenes = [_scene_arg(item) for item in scene or []]
+    if split:
+        scenes += _split_scenes(split, max_per_type)
+    if not scenes:
+        _fail("give --scene TYPE/SEED or --split NAME")
+    try:
+        cfg = IntervalConfig(base=base, tau_sim=tau_sim, tau_perf=tau_perf, every=every, prune=prune)
+        results = analyse_scenes(scenes, out, cfg, executor=executor, workers=workers, reuse=reuse)
+    except ValueError as exc:
+        _fail(str(exc))
+    for res in results:
+        typer.echo(format_intervals(res))
+        if timelines:
+            png = draw_timeline(res, out / f"{res.scene_id.replace('/', '_')}_timeline.png")
+            typer.echo(f"  timeline: {png}")
+    stats = save(results, out, tau_perf)
+    typer.echo(f"{stats['scenes_with_failure']}/{stats['n_scenes']} scenes with a failure interval "
+               f"({100 * stats['fraction_with_failure']:.0f} %); wrote {out / 'intervals.json'}")
