@@ -28,6 +28,8 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import Obstacle
 
+from .ego import EgoVehicle
+
 _IDM_CLASS_ATTRS = ("ACC_MAX", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN", "DISTANCE_WANTED", "TIME_WANTED", "DELTA",
                     "POLITENESS", "LANE_CHANGE_MIN_ACC_GAIN", "LANE_CHANGE_MAX_BRAKING_IMPOSED", "LANE_CHANGE_DELAY")
 
@@ -257,6 +259,12 @@ class StopLine(Obstacle):
 
 
 @dataclass
+def agent_kind(obj, default: str = "") -> str:
+    """The world's tag of a road object: its class's ``kind`` ("vehicle", "pedestrian", "stop_line") for the
+    world's own classes (traffic, parked, pedestrians, stop lines, the ego), ``default`` for any other."""
+    return obj.kind if isinstance(obj, (TrafficVehicle, StaticVehicle, Pedestrian, StopLine, EgoVehicle)) else default
+
+
 class TrafficLight:
     """A signal head for a set of approach lanes, with a fixed cycle.
 
@@ -369,7 +377,7 @@ class YieldRegulator:
             return
         self._next_t = t + self.period_s
         vs = [v for v in self.road.vehicles
-              if getattr(v, "kind", "") == "vehicle" and not isinstance(v, StaticVehicle)
+              if agent_kind(v) == "vehicle" and not isinstance(v, StaticVehicle)
               and np.linalg.norm(v.position - self.center) < self.radius]
         for v in vs:
             if isinstance(v, TrafficVehicle) and v.is_yielding:

@@ -22,6 +22,7 @@ from .lanemap import Lane, LaneMap
 from .observation import build_observation
 from .scenarios._common import SceneSetup, lane_id
 from .states import AgentStates, EgoStates, EpisodeStates
+from .traffic import agent_kind
 from .trajectory import Trajectory, TrajectoryError
 
 DT = 0.1
@@ -147,7 +148,7 @@ class NuplanLikeWorld:
         self.road.vehicles.insert(0, self.ego)
         self.agents = [v for v in self.road.vehicles if v is not self.ego]
         self.agent_ids = [getattr(v, "agent_id", f"a{i}") or f"a{i}" for i, v in enumerate(self.agents)]
-        self.agent_kind = [getattr(v, "kind", "vehicle") for v in self.agents]
+        self.agent_kind = [agent_kind(v, "vehicle") for v in self.agents]
         self.agent_length = np.array([v.LENGTH for v in self.agents], dtype=np.float64)
         self.agent_width = np.array([v.WIDTH for v in self.agents], dtype=np.float64)
         self.tracker = TrajectoryTracker(dt=DT)
