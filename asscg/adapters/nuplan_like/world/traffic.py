@@ -258,13 +258,13 @@ class StopLine(Obstacle):
         self.check_collisions = False
 
 
-@dataclass
 def agent_kind(obj, default: str = "") -> str:
     """The world's tag of a road object: its class's ``kind`` ("vehicle", "pedestrian", "stop_line") for the
     world's own classes (traffic, parked, pedestrians, stop lines, the ego), ``default`` for any other."""
     return obj.kind if isinstance(obj, (TrafficVehicle, StaticVehicle, Pedestrian, StopLine, EgoVehicle)) else default
 
 
+@dataclass
 class TrafficLight:
     """A signal head for a set of approach lanes, with a fixed cycle.
 
