@@ -12,14 +12,15 @@ a writer killed at any point loses at most the episodes it had not flushed yet, 
 directory resumes (``completed_episode_ids``) without duplicating any. A shard renamed into place just before a
 kill is not listed; it is ignored, never overwritten, and reported by ``verify_log``.
 
-Row schema (``SCHEMA_VERSION = 1``), T frames, N tokens, D token features, G guidance latent, C cues:
+Row schema (``SCHEMA_VERSION = 2``; version 1 lacked ``slow_compute_s`` and ``intent``), T frames, N tokens, D token features, G guidance latent, C cues:
 
 - episode scalars, repeated on every row: ``episode_id, scene_id, scenario_type, split, policy`` (string),
   ``rollout, seed`` (int64), ``n_frames`` (int32), ``score`` (float64, 0-100), ``failed`` (bool),
   ``terminal`` (float64), ``score_components`` (JSON object string). Parquet's dictionary encoding keeps the
   repetition cheap.
 - frame scalars: ``step_idx, dt`` (int32), ``action, proposed`` (int64), ``forced`` (bool),
-  ``log_prob, h_norm, temperature, epsilon`` (float32).
+  ``log_prob, h_norm, temperature, epsilon`` (float32); the guidance that landed at the frame: ``slow_compute_s``
+  (float32, the slow planner's own compute time [s], 0 where none landed) and ``intent`` (string, "" where none).
 - potentials [T+1] are stored per row as ``potential`` = Phi_t and ``potential_next`` = Phi_{t+1} (float32), the
   two terms a shaped reward needs; no per-episode side table is needed.
 - features, fixed-size lists: ``tokens`` [N*D] float16 (row-major flattening of [N, D]), ``mask`` [N] bool,
@@ -48,7 +49,7 @@ from .. import __version__
 from .io import TMP_SUFFIX, atomic_write, atomic_write_json, sha256_file
 from .records import EpisodeArrays
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 MANIFEST = "manifest.json"
 COMP_PREFIX = "comp/"
 
@@ -65,6 +66,7 @@ _FRAME_COLUMNS = (
     ("h_norm", "h_norm", pa.float32(), np.float32),
     ("temperature", "temperature", pa.float32(), np.float32),
     ("epsilon", "epsilon", pa.float32(), np.float32),
+    ("slow_compute_s", "slow_compute_s", pa.float32(), np.float32),
 )
 # (column, EpisodeArrays field, shape keys of one row, arrow element type, numpy storage dtype).
 _FEATURE_COLUMNS = (
@@ -190,6 +192,8 @@ def _check_episode(ep: EpisodeArrays, shapes: Mapping[str, int], component_names
     for _, attr, _, _ in _FRAME_COLUMNS:
         if np.shape(getattr(ep, attr)) != (T,):
             raise ValueError(f"{where}: {attr} has shape {np.shape(getattr(ep, attr))}, expected ({T},)")
+    if len(ep.intent) != T:
+        raise ValueError(f"{where}: intent has {len(ep.intent)} entries, expected {T}")
     if np.shape(ep.potentials) != (T + 1,):
         raise ValueError(f"{where}: potentials has shape {np.shape(ep.potentials)}, expected ({T + 1},)")
     if sorted(ep.components) != list(component_names):
@@ -227,6 +231,7 @@ def _episodes_to_table(episodes: Sequence[EpisodeArrays], shapes: Mapping[str, i
     cols["step_idx"] = pa.array(np.concatenate([np.arange(n, dtype=np.int32) for n in lengths]))
     for column, attr, typ, dtype in _FRAME_COLUMNS:
         cols[column] = pa.array(np.concatenate([np.asarray(getattr(ep, attr), dtype=dtype) for ep in episodes]), typ)
+    cols["intent"] = pa.array([i for ep in episodes for i in ep.intent], pa.string())
     pots = [np.asarray(ep.potentials, dtype=np.float32) for ep in episodes]
     cols["potential"] = pa.array(np.concatenate([p[:-1] for p in pots]))
     cols["potential_next"] = pa.array(np.concatenate([p[1:] for p in pots]))
@@ -427,6 +432,7 @@ def _table_to_episodes(table: pa.Table, manifest: Mapping[str, Any], path: Path)
                 potentials=np.r_[col["potential"][s:e], col["potential_next"][e - 1 : e]].astype(np.float32),
                 terminal=float(col["terminal"][s]),
                 score_components=json.loads(col["score_components"][s]),
+                intent=tuple(str(i) for i in col["intent"][s:e]),
             )
         )
     return episodes

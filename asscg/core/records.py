@@ -125,6 +125,9 @@ class EpisodeArrays:
         components: name -> [T] float32 running metric values.
         potentials: [T+1] float32 shaping potentials Phi_t; ``terminal`` the settlement (score / 100 units).
         score: the episode's benchmark score [0-100]; ``failed`` and ``score_components`` as in the result.
+        slow_compute_s: [T] float32 the slow planner's own compute time [s] of the guidance that landed at each
+            frame (``Guidance.compute_s``; 0 where none did). None is read as zeros.
+        intent: [T] the readable intent of the guidance that landed at each frame ("" where none did).
     """
 
     episode_id: str
@@ -152,6 +155,16 @@ class EpisodeArrays:
     potentials: np.ndarray = field(default_factory=lambda: np.zeros(1, dtype=np.float32))
     terminal: float = 0.0
     score_components: dict[str, float] = field(default_factory=dict)
+    slow_compute_s: np.ndarray | None = None
+    intent: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        T = int(self.action.shape[0])
+        if self.slow_compute_s is None:
+            self.slow_compute_s = np.zeros(T, np.float32)
+        if not self.intent:
+            self.intent = ("",) * T
+        self.intent = tuple(str(i) for i in self.intent)
 
     @property
     def n_frames(self) -> int:
@@ -196,4 +209,6 @@ class EpisodeArrays:
             potentials=np.zeros(len(frames) + 1, np.float32) if potentials is None else np.asarray(potentials, np.float32),
             terminal=float(terminal),
             score_components=dict(ep.result.components),
+            slow_compute_s=np.array([f.slow_compute_s for f in frames], dtype=np.float32),
+            intent=tuple(f.intent for f in frames),
         )

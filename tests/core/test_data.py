@@ -52,6 +52,8 @@ def make_episode(i: int, T: int | None = None, cue_dim: int = C) -> EpisodeArray
         potentials=rng.random(T + 1).astype(np.float32),
         terminal=float(rng.random()),
         score_components={"progress": 0.5, "comfort": 1.0},
+        slow_compute_s=rng.random(T).astype(np.float32),
+        intent=tuple(f"intent {i}.{t}" if t % 2 == 0 else "" for t in range(T)),
     )
 
 
@@ -64,7 +66,9 @@ def assert_episode_close(got: EpisodeArrays, want: EpisodeArrays) -> None:
         a, b = getattr(got, name), getattr(want, name)
         assert a.dtype == np.float32 and a.shape == b.shape, name
         np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-3, err_msg=name)
-    for name in ("mask", "dt", "action", "proposed", "forced", "log_prob", "h_norm", "temperature", "epsilon"):
+    assert got.intent == want.intent
+    for name in ("mask", "dt", "action", "proposed", "forced", "log_prob", "h_norm", "temperature", "epsilon",
+                 "slow_compute_s"):
         a, b = getattr(got, name), getattr(want, name)
         assert a.dtype == b.dtype, name
         np.testing.assert_array_equal(a, b, err_msg=name)
@@ -184,7 +188,7 @@ def test_manifest_other_schema_version(tmp_path):
     manifest = json.loads(path.read_text())
     manifest["schema_version"] = SCHEMA_VERSION + 1
     path.write_text(json.dumps(manifest))
-    with pytest.raises(DataError, match=r"manifest\.json: field 'schema_version' is 2"):
+    with pytest.raises(DataError, match=rf"manifest\.json: field 'schema_version' is {SCHEMA_VERSION + 1}"):
         read_episodes(tmp_path)
     with pytest.raises(DataError, match="schema_version"):
         RolloutWriter(tmp_path)  # a writer must not append to a log it cannot read

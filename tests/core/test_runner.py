@@ -185,3 +185,25 @@ def test_lockstep_rollouts_equal_sequential_ones(suite):
         assert a.score == b.score and a.episode_id == b.episode_id
         np.testing.assert_allclose([f.log_prob for f in a.frames], [f.log_prob for f in b.frames], atol=1e-5)
     assert len({tuple(f.action for f in e.frames) for e in lock}) > 1  # different seeds explore differently
+
+
+def test_intent_and_compute_time_are_recorded(suite):
+    from asscg.core.records import EpisodeArrays
+    from asscg.core.runner import episode_arrays
+
+    ep = run_episode(suite.benchmark, suite.adapter, make_policy("every_5"), _scene(suite), keep_features=True)
+    queried = [f for f in ep.frames if f.action == QCD.QUERY]
+    assert all(f.intent.startswith("regime") and f.slow_compute_s > 0 for f in queried)
+    assert all(f.intent == "" and f.slow_compute_s == 0 for f in ep.frames if f.action != QCD.QUERY)
+    arrays: EpisodeArrays = episode_arrays(suite.benchmark, ep)
+    assert arrays.intent[0].startswith("regime") and arrays.slow_compute_s[0] > 0 and arrays.intent[1] == ""
+
+
+def test_fork_needs_the_declared_capability(suite):
+    from asscg.core.protocols import ContractError
+    from asscg.core.stepper import EpisodeStepper
+
+    scene = _scene(suite)
+    stepper = EpisodeStepper(suite.benchmark, suite.adapter, scene, policy_name="every_5").start()
+    with pytest.raises(ContractError, match="fork"):
+        stepper.fork()  # the synthetic suite does not declare the fork capability
