@@ -31,6 +31,7 @@ OUT_OPT = typer.Option(..., "--out", "-o", help="output directory")
 BENCH_OPT = typer.Option(None, "--benchmark", "-b", help="benchmark name or plug-in spec (overrides the config)")
 EXEC_OPT = typer.Option(None, "--executor", help="local | ray | serial")
 THREADS_OPT = typer.Option(1, "--threads", help="torch threads in this process (workers always use 1)")
+FORCE_OPT = typer.Option(False, "--force", help="recompute stages of OUT made with another configuration")
 OVERRIDES = typer.Argument(None, help="key=value config overrides")
 
 
@@ -54,7 +55,9 @@ def _default_config(benchmark: str | None) -> Path | None:
 
 
 def _pipeline_config(config: Optional[Path], benchmark: Optional[str], executor: Optional[str],
-                     overrides: Optional[list[str]], extra: Optional[list[str]] = None):
+                     overrides: Optional[list[str]], extra: Optional[list[str]] = None, out: Optional[Path] = None):
+    """The resolved config: ``--config`` (else the run's own ``OUT/config.yaml``, so seeds and every other
+    setting travel from one stage's command to the next; else the benchmark's quick preset) <- overrides."""
     from .core.pipeline import PipelineConfig
 
     overrides = list(overrides or []) + list(extra or [])
@@ -62,7 +65,11 @@ def _pipeline_config(config: Optional[Path], benchmark: Optional[str], executor:
         overrides.insert(0, f"benchmark.name={benchmark}")
     if executor:
         overrides.append(f"executor={executor}")
-    path = config or _default_config(benchmark)
+    recorded = None if out is None else Path(out) / "config.yaml"
+    if config is None and recorded is not None and recorded.is_file():
+        path = recorded
+    else:
+        path = config or _default_config(benchmark)
     try:
         return load_config(PipelineConfig, path, overrides)
     except ConfigError as exc:
@@ -76,11 +83,11 @@ def _setup(threads: int) -> None:
     torch.set_num_threads(max(1, threads))
 
 
-def _run(cfg, out: Path):
+def _run(cfg, out: Path, force: bool = False):
     from .core.pipeline import Run
 
     try:
-        return Run(cfg, out)
+        return Run(cfg, out, force=force)
     except (KeyError, ValueError) as exc:
         _fail(str(exc))
 
@@ -102,13 +109,14 @@ def list_cmd(kind: str = typer.Argument("all", help="benchmarks | adapters | pol
 
 @app.command()
 def collect(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benchmark: Optional[str] = BENCH_OPT,
-            executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT, overrides: Optional[list[str]] = OVERRIDES):
+            executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT, force: bool = FORCE_OPT,
+            overrides: Optional[list[str]] = OVERRIDES):
     """Roll every training scene out under each fixed stride and Never (the SFT label source); resumable."""
     from .core.pipeline import collect_schedules
 
-    cfg = _pipeline_config(config, benchmark, executor, overrides)
+    cfg = _pipeline_config(config, benchmark, executor, overrides, out=out)
     _setup(threads)
-    run = _run(cfg, out)
+    run = _run(cfg, out, force)
     try:
         episodes = collect_schedules(run)
     finally:
@@ -118,14 +126,14 @@ def collect(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benchmark:
 
 @app.command("train-sft")
 def train_sft_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benchmark: Optional[str] = BENCH_OPT,
-                  executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT,
+                  executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT, force: bool = FORCE_OPT,
                   overrides: Optional[list[str]] = OVERRIDES):
     """SFT of one gate per training seed on the best fixed schedule of each scene (collects it if missing)."""
     from .core.pipeline import collect_schedules, train_sft_stage
 
-    cfg = _pipeline_config(config, benchmark, executor, overrides)
+    cfg = _pipeline_config(config, benchmark, executor, overrides, out=out)
     _setup(threads)
-    run = _run(cfg, out)
+    run = _run(cfg, out, force)
     try:
         schedules = collect_schedules(run)
         for seed in cfg.train.seeds:
@@ -136,14 +144,14 @@ def train_sft_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benc
 
 @app.command("train-rl")
 def train_rl_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benchmark: Optional[str] = BENCH_OPT,
-                 executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT,
+                 executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT, force: bool = FORCE_OPT,
                  overrides: Optional[list[str]] = OVERRIDES):
     """Rounds of behaviour rollouts + offline RL from the SFT gates, for each of ``train.algos`` (grpo, ppo)."""
     from .core.pipeline import collect_schedules, train_rl_stage, train_sft_stage
 
-    cfg = _pipeline_config(config, benchmark, executor, overrides)
+    cfg = _pipeline_config(config, benchmark, executor, overrides, out=out)
     _setup(threads)
-    run = _run(cfg, out)
+    run = _run(cfg, out, force)
     try:
         schedules = None
         for seed in cfg.train.seeds:
@@ -181,7 +189,7 @@ def eval_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benchmark
         if not manifest.is_file():
             _fail(f"manifest {manifest} does not exist")
         split = str(manifest)  # benchmarks accept a manifest path wherever they accept a split name
-    cfg = _pipeline_config(config, benchmark, executor, overrides, extra)
+    cfg = _pipeline_config(config, benchmark, executor, overrides, extra, out=out)
     _setup(threads)
     run = _run(cfg, out)
     if models is not None:
@@ -202,15 +210,17 @@ def eval_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benchmark
 
 @app.command()
 def demo(out: Path = OUT_OPT, benchmark: Optional[str] = BENCH_OPT, config: Optional[Path] = CONFIG_OPT,
-         executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT, overrides: Optional[list[str]] = OVERRIDES):
+         executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT, force: bool = FORCE_OPT,
+         overrides: Optional[list[str]] = OVERRIDES):
     """The full pipeline on a benchmark's quick preset: (prepare ->) schedules -> SFT -> RL -> eval."""
     from .core.pipeline import run_pipeline
     from .core.report import markdown_table, plot_score_vs_compute, print_results
 
-    cfg = _pipeline_config(config, benchmark or (None if config else "synthetic"), executor, overrides)
+    default = None if config or (out / "config.yaml").is_file() else "synthetic"  # the README's quick demo
+    cfg = _pipeline_config(config, benchmark or default, executor, overrides, out=out)
     _setup(threads)
     try:
-        results = run_pipeline(cfg, out)
+        results = run_pipeline(cfg, out, force=force)
     except (KeyError, ValueError) as exc:
         _fail(str(exc))
     print_results(results, per_type=True)

@@ -138,3 +138,38 @@ def test_out_of_tree_adapter_by_path(tmp_path):
                "executor=serial", f"benchmark.adapter={plugin}:LazySlow", *TINY) == 0
     row = json.loads((out / "results.json").read_text())["rows"][0]
     assert row["policy"] == "every_5" and row["query_rate"] == pytest.approx(0.2)
+
+
+def test_reused_folder_refuses_another_configuration(tiny_run, capsys):
+    """A finished run folder is never silently reused for other settings (stage records, asscg.core.stages)."""
+    ckpt = tiny_run / "models" / "sft_grpo_seed0.safetensors"
+    mtime = ckpt.stat().st_mtime_ns
+    code = cli("train-rl", "--benchmark", "synthetic", "--out", str(tiny_run), "executor=serial", *TINY,
+               "rl.lambda_call=0.5")
+    err = capsys.readouterr().err
+    assert code == 2 and "'sft_grpo_seed0' cannot be reused" in err and "rl.lambda_call: 0.001 -> 0.5" in err
+    assert "--force" in err and err.count("\n") == 1 and ckpt.stat().st_mtime_ns == mtime
+    code = cli("eval", "--benchmark", "synthetic", "--out", str(tiny_run / "e"), "--models", str(tiny_run),
+               "--policy", "", "--learned", "sft_grpo", "executor=serial", *TINY, "rl.lambda_call=0.5")
+    assert code == 2 and "rl.lambda_call: 0.001 -> 0.5" in capsys.readouterr().err
+
+
+def test_seeds_travel_from_stage_to_stage(tmp_path):
+    out = tmp_path / "r"
+    assert cli("train-sft", "--benchmark", "synthetic", "--out", str(out), "executor=serial", *TINY,
+               "train.seeds=[0,1]") == 0
+    # later stages on the same folder start from its recorded config: both seeds, no override needed
+    assert cli("eval", "--out", str(out), "--policy", "never", "--learned", "sft") == 0
+    row = next(r for r in json.loads((out / "results.json").read_text())["rows"] if r["policy"] == "sft")
+    assert row["seeds"] == [0, 1]
+
+
+def test_force_recomputes_a_changed_stage(tmp_path):
+    out = tmp_path / "r"
+    assert cli("collect", "--benchmark", "synthetic", "--out", str(out), "executor=serial", *TINY) == 0
+    assert cli("collect", "--out", str(out), "collect.strides=[1,3]") == 2
+    assert cli("collect", "--out", str(out), "collect.strides=[1,3]", "--force") == 0
+    from asscg.core.data import read_episodes
+
+    policies = {e.policy for e in read_episodes(out / "logs" / "schedules")}
+    assert policies == {"every_1", "every_3", "never"}

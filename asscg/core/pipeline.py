@@ -8,7 +8,9 @@
 4. ``evaluate``: every policy row on the test split into ``results.json``.
 
 Every stage writes into the run directory and is resumable: logs skip episodes already written, trained
-checkpoints are reused, so an interrupted run picks up where it stopped.
+checkpoints are reused, so an interrupted run picks up where it stopped -- but only for the configuration that
+made them (``asscg.core.stages``): a stage made with other settings is refused, naming the keys, or recomputed
+with ``force``.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from .records import EpisodeArrays, EpisodeRecord
 from .report import aggregate, write_results
 from .runtime import RuntimeConfig
 from .sampling import BehaviourConfig
+from .stages import RL_KEYS, SCHEDULE_KEYS, SFT_KEYS, StageBook
 from .suite import make_adapter, make_suite, resolved_options
 from .tasks import EpisodeTask, GroupTask, PolicySpec, SuiteRef, load_gate, run_group_task, run_task, save_gate
 from .train.rl import RLConfig, train_rl
@@ -161,7 +164,8 @@ class Run:
     ``OUT/config.yaml``; the suite's prepare stage, if any, runs here and its adapter options are recorded too.
     """
 
-    def __init__(self, cfg: PipelineConfig, out: str | Path, executor: Executor | None = None):
+    def __init__(self, cfg: PipelineConfig, out: str | Path, executor: Executor | None = None,
+                 force: bool = False):
         self.out = Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
         b = cfg.benchmark
@@ -179,6 +183,7 @@ class Run:
         self.action_names = list(self.space.members)
         self.executor = executor or make_executor(cfg.executor, cfg.workers)
         self.models_dir = self.out / "models"
+        self.stages = StageBook(self.out, to_dict(self.cfg), force)
         save_resolved(self.cfg, self.out)
 
     def close(self) -> None:
@@ -257,7 +262,9 @@ def collect_schedules(run: Run) -> list[EpisodeArrays]:
     policies = [PolicySpec("fixed", f"every_{k}") for k in c.strides] + [PolicySpec("fixed", "never")]
     scenes = run.scenarios(c.split or run.suite.splits.train, c.max_per_type)
     tasks = [run.task(p, s, seed=0, rollout=0, keep=True) for s in scenes for p in policies]
-    return _collect(run, run.out / "logs" / "schedules", tasks, "schedules")
+    log_dir = run.out / "logs" / "schedules"
+    run.stages.claim("schedules", SCHEDULE_KEYS, [log_dir])
+    return _collect(run, log_dir, tasks, "schedules")
 
 
 def _new_gate(run: Run, seed: int) -> GateNetwork:
@@ -276,6 +283,7 @@ def check_gate(run: Run, stem: Path) -> None:
 def train_sft_stage(run: Run, schedules: list[EpisodeArrays], seed: int) -> Path:
     """Stage 2: SFT on the best fixed schedule of each scene; returns the checkpoint stem."""
     stem = run.ckpt("sft", seed)
+    run.stages.claim(stem.name, SFT_KEYS, _checkpoint_files(stem))
     if stem.with_suffix(".json").exists():
         return stem
     labels = best_schedule_labels(schedules, run.space.costly)
@@ -303,6 +311,10 @@ def train_rl_stage(run: Run, algo: str, seed: int) -> Path:
     """Stage 3: rounds of behaviour collection and offline RL from the SFT gate; returns the final checkpoint."""
     row = f"sft_{algo}"
     final = run.ckpt(row, seed)
+    rounds = [p for r in range(max(run.cfg.train.rounds, _last_round(run, row, seed) + 1))
+              for p in _checkpoint_files(run.ckpt(f"{row}_round{r}", seed))
+              + [run.out / "logs" / f"{row}_seed{seed}_round{r}"]]
+    run.stages.claim(final.name, RL_KEYS, _checkpoint_files(final) + rounds)
     if final.with_suffix(".json").exists():
         return final
     sft_stem = run.ckpt("sft", seed)
@@ -325,6 +337,17 @@ def train_rl_stage(run: Run, algo: str, seed: int) -> Path:
     save_gate(final, model, run.space, {**{k: meta[k] for k in ("train_stats", "rl") if k in meta}, "row": row,
                                         "seed": seed, "rounds": run.cfg.train.rounds})
     return final
+
+
+def _checkpoint_files(stem: Path) -> list[Path]:
+    return [stem.with_suffix(".json"), stem.with_suffix(".safetensors")]
+
+
+def _last_round(run: Run, row: str, seed: int) -> int:
+    """The highest RL round index with any output in the run folder (-1 when none)."""
+    paths = [*run.models_dir.glob(f"{row}_round*_seed{seed}.*"), *(run.out / "logs").glob(f"{row}_seed{seed}_round*")]
+    found = [int(p.name.split("_round")[1].split("_")[0]) for p in paths]
+    return max(found, default=-1)
 
 
 def train_all(run: Run) -> None:
@@ -389,8 +412,10 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         stems = [(s, run.ckpt(row, s)) for s in run.cfg.train.seeds if run.ckpt(row, s).with_suffix(".json").exists()]
         if not stems:
             continue
+        book = StageBook(run.models_dir.parent, to_dict(run.cfg))
         for _, stem in stems:  # fail here, with the mismatch named, rather than inside a worker
             check_gate(run, stem)
+            book.check(stem.name, SFT_KEYS if row == "sft" else RL_KEYS)
         tasks = [run.task(PolicySpec("learned", row, checkpoint=str(stem), allowed_actions=run.cfg.train.allowed_actions),
                           sc, seed=0, rollout=seed, save=row) for seed, stem in stems for sc in scenes]
         eps = run.run(tasks, f"eval {row}")
@@ -430,9 +455,9 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
     return results
 
 
-def run_pipeline(cfg: PipelineConfig, out: str | Path) -> dict[str, Any]:
+def run_pipeline(cfg: PipelineConfig, out: str | Path, force: bool = False) -> dict[str, Any]:
     """The full pipeline: schedules -> SFT -> behaviour rollouts -> RL -> evaluation of every row."""
-    run = Run(cfg, out)
+    run = Run(cfg, out, force=force)
     try:
         train_all(run)
         results = evaluate(run)

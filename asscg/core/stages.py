@@ -1,0 +1,110 @@
+"""Stage records: a run folder's saved outputs are reused only for the configuration that made them.
+
+Each pipeline stage (the fixed-schedule logs, one SFT gate per seed, one RL gate per algorithm and seed) depends
+on some sections of the resolved config. When a stage starts, the values of those sections are recorded in
+``OUT/stages.json``; a later command on the same folder reuses (or resumes) the stage only if they are equal.
+Otherwise it refuses, naming every differing key, unless ``force`` is set: then the stage's outputs are deleted
+and it is recomputed. A stage whose outputs exist without a record (made before records existed, or copied in)
+is refused the same way, so a reused folder never yields results of another configuration.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+from .io import atomic_write_json
+
+STAGES_FILE = "stages.json"
+
+#: Config keys each stage depends on (dotted prefixes of the resolved config); a later stage includes the
+#: keys of the ones it builds on, so a change upstream invalidates everything downstream.
+SCHEDULE_KEYS = ("benchmark", "runtime", "collect.split", "collect.strides", "collect.max_per_type")
+SFT_KEYS = SCHEDULE_KEYS + ("gate", "sft")
+RL_KEYS = SFT_KEYS + ("rl", "behaviour", "collect.rollouts", "train.rounds", "train.allowed_actions")
+
+
+class StageMismatch(ValueError):
+    """A run folder's saved stage was made with another configuration (the message names the keys)."""
+
+
+def _select(config: Mapping[str, Any], keys: Iterable[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key in keys:
+        node: Any = config
+        for part in key.split("."):
+            node = node[part]
+        out[key] = node
+    return json.loads(json.dumps(out, default=str))
+
+
+def _flatten(value: Any, prefix: str) -> dict[str, Any]:
+    if isinstance(value, Mapping):
+        flat: dict[str, Any] = {}
+        for k, v in value.items():
+            flat.update(_flatten(v, f"{prefix}.{k}"))
+        return flat or {prefix: {}}
+    return {prefix: value}
+
+
+def differences(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
+    """``"key: old -> new"`` for every leaf that differs between two recorded configs."""
+    a = {k: v for key, value in old.items() for k, v in _flatten(value, key).items()}
+    b = {k: v for key, value in new.items() for k, v in _flatten(value, key).items()}
+    missing = object()
+    return [f"{k}: {a.get(k, missing)!r} -> {b.get(k, missing)!r}".replace(repr(missing), "(absent)")
+            for k in sorted(set(a) | set(b)) if a.get(k, missing) != b.get(k, missing)]
+
+
+class StageBook:
+    """The stage records of one run folder.
+
+    Args:
+        out: the run folder.
+        config: the resolved config as plain data (``asscg.core.config.to_dict``).
+        force: recompute a stage whose record differs (its outputs are deleted) instead of refusing.
+    """
+
+    def __init__(self, out: str | Path, config: Mapping[str, Any], force: bool = False):
+        self.out, self.config, self.force = Path(out), config, force
+        self.path = self.out / STAGES_FILE
+        self.records: dict[str, Any] = json.loads(self.path.read_text()) if self.path.is_file() else {}
+
+    def claim(self, stage: str, keys: Sequence[str], outputs: Sequence[Path]) -> None:
+        """Check (or record) that ``stage`` belongs to this configuration before it is reused or computed.
+
+        Args:
+            outputs: the files and folders the stage writes (deleted under ``force`` when the record differs).
+
+        Raises:
+            StageMismatch: the stage was made with other values of ``keys`` (or without a record).
+        """
+        want = _select(self.config, keys)
+        have = self.records.get(stage)
+        present = [p for p in outputs if p.exists()]
+        if have == want or (have is None and not present):
+            self._record(stage, want)
+            return
+        why = ("its outputs have no record of the configuration that made them" if have is None
+               else "it was made with " + "; ".join(differences(have, want)))
+        if not self.force:
+            raise StageMismatch(f"{self.out}: stage {stage!r} cannot be reused: {why}. Rerun with --force to "
+                                "recompute it (its outputs are replaced), or give a new --out")
+        for p in present:
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
+        self._record(stage, want)
+
+    def check(self, stage: str, keys: Sequence[str]) -> None:
+        """Refuse to *read* a stage (e.g. evaluate its gate) whose record differs from this configuration."""
+        have = self.records.get(stage)
+        if have is not None and have != _select(self.config, keys):
+            raise StageMismatch(f"{self.out}: {stage!r} was trained with "
+                                + "; ".join(differences(have, _select(self.config, keys)))
+                                + "; evaluate it with its own config (--config RUN/config.yaml) or retrain")
+
+    def _record(self, stage: str, want: Mapping[str, Any]) -> None:
+        if self.records.get(stage) != want:
+            self.records[stage] = dict(want)
+            atomic_write_json(self.path, self.records)
