@@ -2,11 +2,13 @@
 
 * fast alone: ``encode`` + ``plan_fast`` with the null guidance (Never-Query), per frame;
 * slow alone: ``query_slow`` (the deliberative planner at budget B), per call;
-* always-Query end to end: the core runner's ``frame_s`` under the ``always`` policy, sync slow calls
-  (encode + cues + gate + blocking slow call + fast plan; not the simulator).
+* always-Query end to end: the core stepper's ``frame_s`` under the ``always`` policy, sync slow calls
+  (encode + cues + blocking slow call + fast plan; not the simulator, and not the gate's time, where the
+  isolated timings run -- ``always`` itself decides in microseconds).
 
 All on one thread (``torch.set_num_threads(1)``), over the frames of real episodes (the first N scenes of each
-listed type, driven by the fast planner under ``always``). Budgets are a real knob: ``--budgets 0,1,2,3``.
+listed type, driven by the fast planner under ``always`` through the core's frame step); the isolated timings are
+taken on each frame's observation where the gate decides. Budgets are a real knob: ``--budgets 0,1,2,3``.
 
     python bench/nuplan_planner_latency.py --out bench/results/nuplan_planner_latency.json [--scenes 3]
 """
@@ -29,12 +31,40 @@ from asscg.adapters.nuplan_like.fastslow.slow_planner import DeliberativePlanner
 from asscg.core.io import atomic_write_json  # noqa: E402
 from asscg.core.policies import make_policy  # noqa: E402
 from asscg.core.protocols import Scenario  # noqa: E402
-from asscg.core.runner import run_episode  # noqa: E402
+from asscg.core.stepper import EpisodeStepper, run_stepper  # noqa: E402
 
 
 def _ms(xs):
     return {"mean_ms": 1e3 * statistics.fmean(xs), "median_ms": 1e3 * statistics.median(xs),
             "p90_ms": 1e3 * sorted(xs)[int(0.9 * (len(xs) - 1))], "n": len(xs)}
+
+
+class _Timed:
+    """The ``always`` row, timing on each frame's observation (before the frame's own slow call and fast plan)
+    the fast planner alone (encode + unguided plan) and, every ``every`` frames, the slow planner per budget."""
+
+    learned = False
+    privileged = False
+
+    def __init__(self, stepper, timers, every, fast, slow):
+        self.base = make_policy("always")
+        self.name = self.base.name
+        self.stepper, self.timers, self.every, self.fast, self.slow = stepper, timers, every, fast, slow
+
+    def reset(self, context):
+        self.base.reset(context)
+
+    def act(self, inp):
+        obs, adapter = self.stepper.obs, self.stepper.adapter
+        t0 = time.perf_counter()
+        adapter.plan_fast(obs, adapter.encode(obs), None)
+        self.fast.append(time.perf_counter() - t0)
+        if inp.frame % self.every == 0:
+            for b, timer in self.timers.items():
+                t0 = time.perf_counter()
+                timer(obs)
+                self.slow[b].append(time.perf_counter() - t0)
+        return self.base.act(inp)
 
 
 def main(argv=None) -> dict:
@@ -58,28 +88,12 @@ def main(argv=None) -> dict:
     for t in args.types.split(","):
         for i in range(args.scenes):
             sc = Scenario(f"{t}/{args.seed_base + i}", t, args.seed_base + i)
-            ep = run_episode(bench, adapter, make_policy("always"), sc)
-            e2e += [f.frame_s for f in ep.frames]
+            stepper = EpisodeStepper(bench, adapter, sc, policy_name="always").start()
+            ep = run_stepper(stepper, _Timed(stepper, timers, args.every, fast, slow))
+            # the always row's own frame time excludes the isolated timings (they run inside the gate's time)
+            e2e += [f.frame_s - f.gate_s for f in ep.frames]
             e2e_fast += [f.encode_s + f.fast_s for f in ep.frames]
             e2e_slow += [f.slow_s for f in ep.frames]
-            # replay the episode's observations for the isolated timings
-            obs = bench.reset(sc)
-            adapter.reset(sc)
-            for k, f in enumerate(ep.frames):
-                t0 = time.perf_counter()
-                tok = adapter.encode(obs)
-                adapter.plan_fast(obs, tok, None)
-                fast.append(time.perf_counter() - t0)
-                if k % args.every == 0:
-                    for b, timer in timers.items():
-                        t0 = time.perf_counter()
-                        timer(obs)
-                        slow[b].append(time.perf_counter() - t0)
-                g = adapter.query_slow(obs, tok).latent if k % 5 == 0 else None
-                out = bench.step(adapter.plan_fast(obs, tok, g))
-                obs = out.observation
-                if out.done:
-                    break
             print(f"{sc.scene_id}: {len(ep.frames)} frames, score(always) {ep.score:.1f}", flush=True)
     res = {"fast_alone": _ms(fast), "slow_alone": {str(b): _ms(v) for b, v in slow.items()},
            "always_query_end_to_end": _ms(e2e), "always_query_fast_part": _ms(e2e_fast),

@@ -4,8 +4,10 @@
 with one torch thread. Per scene it times separately:
 
 - ``setup_s``: ``benchmark.reset`` (scene generation, lane sampling, the 2 s warm-up under the warm-up controller);
-- ``loop_s``: the 150 decision frames: planner (``planner_s``: observation -> trajectory) + world step (tracker,
-  highway-env traffic, collision and red-light checks, recording) + building the next frozen observation;
+- ``loop_s``: the 150 decision frames, run through the core's frame step (``EpisodeStepper``, the planner as a
+  ``PlannerAdapter`` under ``never``), the sum of their parts: planner (``planner_s``: observation -> trajectory)
+  + world step (tracker, highway-env traffic, collision and red-light checks, recording) + building the next
+  frozen observation;
 - ``metric_s``: ``benchmark.score()`` (all nuPlan metrics and their running per-frame values, pure functions over
   the recorded states).
 
@@ -37,30 +39,29 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from asscg.adapters.nuplan_like.benchmark import NuplanLikeBenchmark  # noqa: E402
 from asscg.adapters.nuplan_like.planners import PlannerAdapter, make_planner  # noqa: E402
 from asscg.adapters.nuplan_like.world.scenarios import GENERATOR_VERSION, SCENARIO_TYPES  # noqa: E402
+from asscg.core.policies import make_policy  # noqa: E402
 from asscg.core.protocols import Scenario  # noqa: E402
+from asscg.core.stepper import EpisodeStepper, run_stepper  # noqa: E402
 
 
 def run_scene(bench: NuplanLikeBenchmark, stype: str, seed: int, planner: str = "idm") -> dict:
+    """One episode of ``planner`` through the core's frame step (``PlannerAdapter``, row ``never``), timed."""
     sc = Scenario(f"{stype}/{seed}", stype, seed, "bench")
     bench.expert_record(sc)  # the progress reference: computed or cached before timing
     adapter = PlannerAdapter(make_planner(planner), bench.privileged_state)
     t0 = time.perf_counter()
-    obs = bench.reset(sc, 0)
-    adapter.reset(sc)
+    stepper = EpisodeStepper(bench, adapter, sc, policy_name="never").start()
     t1 = time.perf_counter()
-    planner_s, frames, done = 0.0, 0, False
-    while not done:
-        tp = time.perf_counter()
-        plan = adapter.plan_fast(obs, None, None)
-        planner_s += time.perf_counter() - tp
-        out = bench.step(plan)
-        obs, done = out.observation, out.done
-        frames += 1
+    ep = run_stepper(stepper, make_policy("never"))  # the frames, then the benchmark's score
+    # the frames' parts (planner, world step + next observation, the wrapper's constant tokens); the score timed
+    # again on its own, a pure function of the recorded states
+    loop_s = sum(f.encode_s + f.gate_s + f.fast_s + f.step_s for f in ep.frames)
     t2 = time.perf_counter()
-    result = bench.score()
-    t3 = time.perf_counter()
-    return {"type": stype, "seed": seed, "agents": len(bench.world.agents), "setup_s": t1 - t0, "loop_s": t2 - t1,
-            "planner_s": planner_s, "metric_s": t3 - t2, "frames": frames, "score": float(result.score)}
+    bench.score(ep)
+    metric_s = time.perf_counter() - t2
+    return {"type": stype, "seed": seed, "agents": len(bench.world.agents), "setup_s": t1 - t0, "loop_s": loop_s,
+            "planner_s": sum(f.fast_s for f in ep.frames), "metric_s": metric_s, "frames": len(ep.frames),
+            "score": float(ep.score)}
 
 
 def main(argv=None) -> dict:

@@ -88,21 +88,17 @@ def test_two_processes_and_local_vs_ray_bit_identical(tmp_path):
 def test_saved_episode_rescores_to_its_score(tmp_path):
     from asscg.adapters.nuplan_like.episode_file import read_episode
     from asscg.adapters.nuplan_like.tools.episodes import rescore_episode
-    from asscg.adapters.nuplan_like.suite import make_suite
+    from asscg.core.policies import make_policy
+    from asscg.core.stepper import EpisodeStepper, run_stepper
+    from asscg.core.suite import make_suite
 
-    suite = make_suite()
-    adapter, _ = suite.planner_adapter("idm")
+    suite = make_suite("nuplan_like")
+    adapter, _ = suite.planners["idm"]()
     sc = Scenario("behind_long_vehicle/20001", "behind_long_vehicle", 20001, "det")
     bench = suite.benchmark
-    obs = bench.reset(sc, 0)
-    adapter.reset(sc)
-    done = False
-    while not done:
-        out = bench.step(adapter.plan_fast(obs, adapter.encode(obs), None))
-        obs, done = out.observation, out.done
-    result = bench.score()
-    path = bench.save_episode({"episode_id": "behind_long_vehicle/20001/idm/0", "policy": "idm", "rollout": 0,
-                               "result": result}, tmp_path / "episodes")
+    ep = run_stepper(EpisodeStepper(bench, adapter, sc, policy_name="idm").start(), make_policy("never"))
+    result = ep.result
+    path = bench.save_episode(ep, tmp_path / "episodes")
     assert path.name == "behind_long_vehicle__20001__idm__0.parquet"
     table, meta = read_episode(path)
     assert table.num_rows == 171 and int(np.sum(table.column("scored").to_numpy())) == 151

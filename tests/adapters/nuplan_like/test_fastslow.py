@@ -14,9 +14,16 @@ from asscg.adapters.nuplan_like.world.observation import build_observation
 from asscg.adapters.nuplan_like.fastslow.slow_planner import GUIDANCE_DIM, DeliberativePlanner
 from asscg.adapters.nuplan_like.world.trajectory import Trajectory
 from asscg.core.checkpoint import CheckpointMismatch
-from asscg.core.protocols import ClosedLoopAdapter, ContractError, Guidance
+from asscg.core.protocols import BufferedGuidance, ClosedLoopAdapter, ContractError, Guidance
 
 torch.set_num_threads(1)
+
+
+def _buffered(guidance, age: int = 0) -> BufferedGuidance:
+    """What the buffer hands the fast planner: a query's guidance (or a bare latent), ``age`` frames after it."""
+    if isinstance(guidance, Guidance):
+        return BufferedGuidance(guidance.latent, 0, age, guidance.payload, guidance.intent)
+    return BufferedGuidance(np.asarray(guidance), 0, age)
 
 
 @pytest.fixture(scope="module")
@@ -68,22 +75,47 @@ def test_adapter_contract(adapter, obs):
     assert isinstance(adapter, ClosedLoopAdapter)
     tok = adapter.encode(obs)
     assert tok.tokens.shape == (fx.N_TOKENS, adapter.token_dim) and tok.mask[0]
-    cues = adapter.cues(obs, tok)
-    assert cues.vector.shape == (adapter.cue_dim,) and set(cues.signals) == {"difficulty", "uncertainty"}
+    cues = adapter.cues(obs, tok, None)
+    assert cues.vector.shape == (adapter.cue_dim,) == (0,)  # the paper's gate: no cues by default
+    assert set(cues.signals) == {"difficulty"}  # uncertainty costs a decoder pass: only when asked for
     g = adapter.query_slow(obs, tok)
     assert isinstance(g, Guidance) and g.latent.shape == (GUIDANCE_DIM,) and g.compute_s > 0 and g.intent
-    for guidance in (None, g.latent):
+    assert g.payload is not None  # the decision travels with the latent
+    for guidance in (None, _buffered(g), _buffered(g, 7)):
         tr = adapter.plan_fast(obs, tok, guidance)
         assert isinstance(tr, Trajectory) and tr.horizon_s >= 8.0 and tr.scene == obs.scene_id
-    assert 0.0 <= adapter.cues(obs, tok).signals["uncertainty"] <= 1.0
+    wide = FastSlowAdapter(model=adapter.model, slow_budget=0, signals=("difficulty", "uncertainty"))
+    assert wide.cue_dim == 0 and 0.0 <= wide.cues(obs, tok, _buffered(g)).signals["uncertainty"] <= 1.0
+
+
+def test_cues_are_switches_and_a_pure_function_of_the_frame(obs):
+    ad = FastSlowAdapter(weights=None, slow_budget=0, cues=("difficulty", "uncertainty"))
+    assert ad.cue_dim == 2 and FastSlowAdapter(weights=None, slow_budget=0, cues=()).cue_dim == 0
+    assert FastSlowAdapter(weights=None, slow_budget=0, cues=("uncertainty",)).cue_dim == 1
+    with pytest.raises(ValueError, match="cues"):
+        FastSlowAdapter(weights=None, slow_budget=0, cues=("difficulty", "difficulty"))
+    with pytest.raises(ValueError, match="cues"):
+        FastSlowAdapter(weights=None, slow_budget=0, cues=("confidence",))
+    tok = ad.encode(obs)
+    g = ad.query_slow(obs, tok)
+    first = ad.cues(obs, tok, None)
+    assert list(first.vector) == [np.float32(first.signals["difficulty"]), np.float32(first.signals["uncertainty"])]
+    ad.plan_fast(obs, tok, _buffered(g, 3))  # what the fast planner ran before does not enter the cues
+    again = ad.cues(obs, tok, _buffered(g, 3))
+    np.testing.assert_array_equal(first.vector, again.vector)
+    assert dict(first.signals) == dict(again.signals)
+    # uncertainty: the normalised entropy of the unguided modes at this frame
+    _, probs = ad.plan_modes(tok, None)
+    ent = -(probs * np.log(np.maximum(probs, 1e-9))).sum() / np.log(len(probs))
+    assert first.signals["uncertainty"] == pytest.approx(float(np.clip(ent, 0.0, 1.0)))
 
 
 def test_bad_guidance_latent(adapter, obs):
     tok = adapter.encode(obs)
     with pytest.raises(ContractError, match=r"shape \[32\], got \(31,\)"):
-        adapter.plan_fast(obs, tok, np.zeros(31, np.float32))
+        adapter.plan_fast(obs, tok, _buffered(np.zeros(31, np.float32)))
     with pytest.raises(ContractError, match="NaN"):
-        adapter.plan_fast(obs, tok, np.full(GUIDANCE_DIM, np.nan, np.float32))
+        adapter.plan_fast(obs, tok, _buffered(np.full(GUIDANCE_DIM, np.nan, np.float32)))
 
 
 def test_nan_observation_is_a_clear_error(adapter, obs):
@@ -163,7 +195,7 @@ def test_fast_planner_is_fast(adapter, obs):
     import time
 
     tok = adapter.encode(obs)
-    g = adapter.query_slow(obs, tok).latent
+    g = _buffered(adapter.query_slow(obs, tok))
     t0 = time.perf_counter()
     for _ in range(10):
         adapter.plan_fast(obs, adapter.encode(obs), g)
@@ -264,9 +296,8 @@ def test_stage_iii_guidance_mix_and_first_latents():
     assert np.array_equal(age, frame[idx] - frame[src])  # the true age of whichever latent was drawn [frames]
 
 
-def test_age_input_starts_as_the_age_blind_planner_and_the_adapter_counts_ages(obs):
+def test_age_input_starts_as_the_age_blind_planner_and_a_cached_latent_reaches_it_with_its_age(obs):
     from asscg.adapters.nuplan_like.fastslow.training import with_age_input
-    from asscg.core.protocols import Scenario
 
     torch.manual_seed(0)
     blind = FastPlanner(FastPlannerConfig()).eval()
@@ -281,16 +312,26 @@ def test_age_input_starts_as_the_age_blind_planner_and_the_adapter_counts_ages(o
             assert torch.allclose(out[0], ref[0], atol=1e-6) and torch.allclose(out[1], ref[1], atol=1e-6)
         aged.guidance_adapter[0].weight.data[:, -1] = 1.0  # once trained, the age changes the plan
         assert not torch.allclose(aged(f, z, torch.tensor([0.0]))[1], aged(f, z, torch.tensor([100.0]))[1])  # scores
-    ad = FastSlowAdapter(model=aged, slow_budget=1)
-    ad.reset(Scenario("x/0", "x", 0))
-    g = ad.query_slow(obs, ad.encode(obs)).latent
+    seen = []
+
+    def spy(ad):
+        real = ad.plan_modes
+        ad.plan_modes = lambda tokens, g, age=0: (seen.append((g is None, int(age))), real(tokens, g, age))[1]
+        return ad
+
+    ad = spy(FastSlowAdapter(model=aged, slow_budget=1))
+    tok = ad.encode(obs)
+    g = ad.query_slow(obs, tok)
     later = dataclasses.replace(obs, frame=obs.frame + 25)
-    assert ad.guidance_age(later, g) == 25 and ad.guidance_age(later, None) == 0
-    assert ad.guidance_age(later, np.ones(GUIDANCE_DIM, np.float32)) == 0  # not its own latent: fresh
+    ad.plan_fast(later, ad.encode(later), BufferedGuidance(g.latent, obs.frame, 25, g.payload))
+    ad.plan_fast(obs, tok, _buffered(g))
+    ad.plan_fast(later, ad.encode(later), None)
+    assert seen == [(False, 25), (False, 0), (True, 0)]  # the buffer's age reaches the decoder; null: age 0
+    seen.clear()
+    spy(FastSlowAdapter(model=blind, slow_budget=1)).plan_fast(later, ad.encode(later), _buffered(g, 25))
+    assert seen == [(False, 0)]  # age-blind weights are never shown an age
     twin = ad.fork()
-    ad.reset(Scenario("x/0", "x", 0))
-    assert twin.guidance_age(later, g) == 25 and ad.guidance_age(later, g) == 0  # forks keep their own record
-    ad.plan_fast(later, ad.encode(later), g)
+    assert twin.model is ad.model and twin.slow is ad.slow  # no per-episode state to copy
 
 
 def test_age_input_checkpoint_round_trip_and_old_weights_still_load(tmp_path, obs):
@@ -310,9 +351,19 @@ def test_age_input_checkpoint_round_trip_and_old_weights_still_load(tmp_path, ob
         load_checkpoint(tmp_path / "aged", blind, model_meta(blind.cfg))
 
 
+def _short_bench(n_frames: int = 60):
+    """The benchmark on a prefix of the episode (scored as incomplete; every frame of it runs and is labelled),
+    without the expert rollout (attempt 0)."""
+    from asscg.adapters.nuplan_like.benchmark import NuplanLikeBenchmark
+
+    bench = NuplanLikeBenchmark(use_cache=False)
+    bench.n_frames = n_frames
+    bench._compute_expert = lambda stype, seed: _cheap_record(stype, seed)
+    return bench
+
+
 def test_guided_aggregation_drives_with_cached_guidance_of_the_right_age():
     """Stage-(iii) aggregation: the guided planner drives, querying every K frames; ages count up between queries."""
-    from asscg.adapters.nuplan_like.benchmark import NuplanLikeBenchmark
     from asscg.adapters.nuplan_like.fastslow.training import collect_scene, with_age_input
     from asscg.core.protocols import Scenario
 
@@ -321,12 +372,45 @@ def test_guided_aggregation_drives_with_cached_guidance_of_the_right_age():
     seen = []
     plan_modes = driver.plan_modes
     driver.plan_modes = lambda tokens, g, age=0: (seen.append((g is None, int(age))), plan_modes(tokens, g, age))[1]
-    bench = NuplanLikeBenchmark(use_cache=False)
+    bench = _short_bench(60)
     d = collect_scene(bench, Scenario("following_lane_with_lead/0", "following_lane_with_lead", 0), 5,
-                      DeliberativePlanner(budget=1), driver, query_every=50)
-    ages = [a for _, a in seen]
-    assert not any(none for none, _ in seen) and ages[:3] == [0, 1, 2] and ages[50] == 0 and max(ages) == 49
-    assert np.all(d["frame"] % 5 == 0) and d["latent"].shape[1] == GUIDANCE_DIM and len(d["target"]) == len(d["frame"])
+                      DeliberativePlanner(budget=1), driver, query_every=25)
+    guided = [a for none, a in seen if not none]
+    assert len(guided) == bench.n_frames and not any(none for none, _ in seen)  # no uncertainty signal asked for
+    assert guided == [t % 25 for t in range(bench.n_frames)]  # cached between the queries, fed with its age
+    assert list(d["frame"]) == list(range(0, 60, 5)) and d["latent"].shape == (12, GUIDANCE_DIM)
+    assert len(d["target"]) == len(d["frame"]) == len(d["ego"])
+    seen.clear()  # alone (stage i): never a latent, and no slow call
+    driver.query_slow = lambda *a: pytest.fail("the unguided driver queried the slow planner")
+    collect_scene(_short_bench(10), Scenario("following_lane_with_lead/0", "following_lane_with_lead", 0), 5,
+                  DeliberativePlanner(budget=0), driver)
+    assert seen == [(True, 0)] * 10  # the unguided plan, once per frame
+
+
+def test_expert_labels_plan_once_per_frame_and_the_expert_drives_with_that_plan(monkeypatch):
+    """The expert keeps state between calls: it plans once per frame, and (driver None) that plan both labels the
+    frame and drives it -- the states are those of the expert driving the world alone."""
+    from _helpers import state_hash
+
+    from asscg.adapters.nuplan_like.fastslow.training import collect_scene
+    from asscg.adapters.nuplan_like.planners.expert import ExpertPlanner
+    from asscg.core.protocols import Scenario
+
+    calls: dict[int, list[int]] = {}
+    real = ExpertPlanner.plan
+
+    def counted(self, priv):
+        calls.setdefault(id(self), []).append(int(priv.observation.frame))
+        return real(self, priv)
+
+    monkeypatch.setattr(ExpertPlanner, "plan", counted)
+    bench = _short_bench(40)
+    d = collect_scene(bench, Scenario("following_lane_with_lead/0", "following_lane_with_lead", 0), 4,
+                      DeliberativePlanner(budget=0))
+    assert list(calls.values()) == [list(range(40))]  # one expert, one call per frame
+    monkeypatch.setattr(ExpertPlanner, "plan", real)
+    assert state_hash(bench.world) == state_hash(run_frames("following_lane_with_lead", 0, "expert", frames=40))
+    assert list(d["frame"]) == list(range(0, 40, 4)) and d["target"].shape == (10, 16, 3)
 
 
 def test_age_gate_fades_stale_guidance_to_the_unguided_planner(obs):
@@ -362,8 +446,8 @@ def test_reanchored_guidance_reads_the_cached_decision_from_now(obs):
 
     ad = FastSlowAdapter(weights=None, slow_budget=1, reanchor=True)
     ad.reset(Scenario("x/0", "x", 0))
-    g = ad.query_slow(obs, ad.encode(obs)).latent
-    dec = ad.last_decision
+    answer = ad.query_slow(obs, ad.encode(obs))
+    g, dec = answer.latent, answer.payload  # the decision travels in the guidance's payload
     np.testing.assert_array_equal(encode_decision(dec, obs), g)
     shifted = encode_decision(dec, obs, elapsed_s=1.0)
     np.testing.assert_allclose(shifted[9:23], g[11:25], atol=1e-6)  # v at 0.5 s steps, two steps on
@@ -375,13 +459,15 @@ def test_reanchored_guidance_reads_the_cached_decision_from_now(obs):
     real = ad.plan_modes
     ad.plan_modes = lambda tokens, guidance, age=0: (seen.append(np.array(guidance)), real(tokens, guidance, age))[1]
     later = dataclasses.replace(obs, frame=obs.frame + 10)
-    ad.plan_fast(obs, ad.encode(obs), g)
-    ad.plan_fast(later, ad.encode(later), g)
+    ad.plan_fast(obs, ad.encode(obs), _buffered(answer))
+    ad.plan_fast(later, ad.encode(later), _buffered(answer, 10))  # re-anchored from the payload's decision
     np.testing.assert_array_equal(seen[0], g)
     np.testing.assert_allclose(seen[1], encode_decision(dec, later, elapsed_s=1.0), atol=1e-6)
-    ad.reanchor = False
-    ad.plan_fast(later, ad.encode(later), g)
+    ad.plan_fast(later, ad.encode(later), _buffered(g, 10))  # a bare latent has no decision to re-anchor: as is
     np.testing.assert_array_equal(seen[2], g)
+    ad.reanchor = False
+    ad.plan_fast(later, ad.encode(later), _buffered(answer, 10))
+    np.testing.assert_array_equal(seen[3], g)
 
 
 def test_cached_guidance_past_its_horizon_is_the_null_vector(obs):
@@ -391,12 +477,13 @@ def test_cached_guidance_past_its_horizon_is_the_null_vector(obs):
         FastSlowAdapter(weights=None, slow_budget=0, guidance_horizon_s=0.0)
     ad = FastSlowAdapter(weights=None, slow_budget=0, guidance_horizon_s=4.0)
     ad.reset(Scenario("x/0", "x", 0))
-    g = ad.query_slow(obs, ad.encode(obs)).latent
+    answer = ad.query_slow(obs, ad.encode(obs))
+    g = answer.latent
     seen = []
     real = ad.plan_modes
     ad.plan_modes = lambda tokens, guidance, age=0: (seen.append(guidance), real(tokens, guidance, age))[1]
     for later in (40, 41):  # 4.0 s still counts, 4.1 s has run out
         o = dataclasses.replace(obs, frame=obs.frame + later)
-        ad.plan_fast(o, ad.encode(o), g)
+        ad.plan_fast(o, ad.encode(o), _buffered(answer, later))
     np.testing.assert_array_equal(seen[0], g)
     assert seen[1] is None

@@ -37,12 +37,12 @@ def test_summary_best_schedule_and_ties():
 def test_grid_runs_and_resumes(tmp_path):
     sc = Scenario("high_lateral_acceleration/1", "high_lateral_acceleration", 1, "test")
     kw = dict(schedules=("never", "every_50"), executor="serial",
-              adapter="asscg.adapters.nuplan_like.fastslow.adapter:make_untrained_adapter")
+              adapter="nuplan_like.untrained")
     summary = run_grid([sc], tmp_path, **kw)
     rows = read_table(tmp_path / "grid.parquet")
     assert sorted(r["schedule"] for r in rows) == ["every_50", "never"]
     by = {r["schedule"]: r for r in rows}
-    assert by["every_50"]["n_queries"] == 3 and by["never"]["n_queries"] == 1  # frame 0 is always a query
+    assert by["every_50"]["n_queries"] == 3 and by["never"]["n_queries"] == 0  # never: no slow call at all
     assert all(0.0 <= r["score"] <= 100.0 and "c_ego_progress_along_expert_route" in r for r in rows)
     parts = sorted((tmp_path / "parts").glob("part-*.parquet"))
     on_disk = json.loads((tmp_path / "grid_summary.json").read_text())

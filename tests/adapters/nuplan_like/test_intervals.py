@@ -1,9 +1,12 @@
 """Interval analysis: its logic on a tiny deterministic world where a query at frames 20..29 is harmful."""
 
+import copy
+
 import numpy as np
 import pytest
 
 from asscg.adapters.nuplan_like.tools.intervals import (
+    ForcedAction,
     IntervalConfig,
     analyse_scene,
     draw_timeline,
@@ -11,7 +14,10 @@ from asscg.adapters.nuplan_like.tools.intervals import (
     save,
     statistics,
 )
+from asscg.core.actions import QCD
+from asscg.core.policies import make_policy
 from asscg.core.protocols import GateCues, Guidance, Scenario, SceneTokens, ScoreBreakdown, StepOutcome
+from asscg.core.runner import run_episode
 
 
 class _World:
@@ -34,6 +40,11 @@ class _Bench:
         self.world.t += 1
         return StepOutcome(self.world.t, self.world.t >= self.n_frames)
 
+    def fork(self):
+        twin = _Bench()
+        twin.world = copy.deepcopy(self.world)
+        return twin
+
     def score(self, episode=None):
         return ScoreBreakdown(float(100 - self.world.penalty))
 
@@ -52,7 +63,7 @@ class _Adapter:
     def encode(self, obs):
         return SceneTokens(np.zeros((1, 1), np.float32), np.ones(1, bool))
 
-    def cues(self, obs, tokens):
+    def cues(self, obs, tokens, guidance):
         return GateCues()
 
     def query_slow(self, obs, tokens):
@@ -60,7 +71,7 @@ class _Adapter:
         return Guidance(np.array([-1.0, 1.0] if bad else [1.0, 0.0], np.float32))
 
     def plan_fast(self, obs, tokens, guidance):
-        return 0.5 if guidance is None else float(guidance[0])
+        return 0.5 if guidance is None else float(guidance.latent[0])
 
 
 SC = Scenario("toy/0", "toy", 0)
@@ -125,16 +136,17 @@ def test_analyse_scenes_resumes_and_refuses_a_mixed_config(tmp_path, monkeypatch
 
 
 def _count_rollouts(monkeypatch):
+    """Counts the alternative-branch rollouts (episodes driven by a ForcedAction; not the base episode)."""
     import asscg.adapters.nuplan_like.tools.intervals as iv
 
     n = {"finish": 0}
-    orig = iv._Episode.finish
+    orig = iv.run_stepper
 
-    def counted(self):
-        n["finish"] += 1
-        return orig(self)
+    def counted(stepper, policy):
+        n["finish"] += isinstance(policy, ForcedAction)
+        return orig(stepper, policy)
 
-    monkeypatch.setattr(iv._Episode, "finish", counted)
+    monkeypatch.setattr(iv, "run_stepper", counted)
     return n
 
 
@@ -194,3 +206,33 @@ def test_reuse_refines_a_coarser_grid_and_checks_the_replay(tmp_path, monkeypatc
     with pytest.raises(ValueError, match="only 'every' and 'prune'"):
         iv.analyse_scenes([SC], tmp_path / "fine2", IntervalConfig(every=5, tau_perf=2.0), executor="serial",
                           reuse=tmp_path / "coarse")
+
+
+def _straight(cfg, t, action):
+    """A straight run from frame 0 of the base schedule with ``action`` forced at frame ``t``."""
+    return run_episode(_Bench(), _Adapter(), ForcedAction(make_policy(cfg.base), t, action), SC).score
+
+
+@pytest.mark.parametrize("base", ["every_10", "first_then_cache", "never"])
+def test_fork_rollouts_equal_straight_runs_of_the_forced_schedule(base):
+    cfg = IntervalConfig(base=base, every=5)
+    res = analyse_scene(SC, cfg, bench=_Bench(), adapter=_Adapter())
+    assert res.base_score == run_episode(_Bench(), _Adapter(), make_policy(base), SC).score
+    assert base != "never" or res.query_frames == []  # never makes no slow call, not even at frame 0
+    for t, d in zip(res.candidates, res.delta):
+        if t in res.query_frames:  # the base queried: the rollout is "no query at t"
+            assert res.base_score - d == _straight(cfg, t, QCD.CACHE)
+        else:
+            assert res.base_score + d == _straight(cfg, t, QCD.QUERY)
+
+
+def test_forced_action_policy():
+    p = ForcedAction(make_policy("every_10"), 5, QCD.QUERY)
+    assert p.name == "every_10+QUERY@5" and not p.privileged
+
+    class _Inp:
+        def __init__(self, frame):
+            self.frame = frame
+
+    assert [p.act(_Inp(t)).action for t in (0, 4, 5, 6, 10)] == [QCD.QUERY, QCD.CACHE, QCD.QUERY, QCD.CACHE,
+                                                                   QCD.QUERY]

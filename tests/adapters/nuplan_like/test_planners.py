@@ -35,19 +35,16 @@ def test_planner_adapter_contract():
 def test_all_types_all_planners_150_frames(tmp_path):
     from asscg.adapters.nuplan_like.benchmark import NuplanLikeBenchmark
     from asscg.adapters.nuplan_like.world.scenarios import SCENARIO_TYPES
+    from asscg.core.policies import make_policy
     from asscg.core.protocols import Scenario
+    from asscg.core.runner import run_episode
 
     bench = NuplanLikeBenchmark(cache_dir=str(tmp_path))
     for t in SCENARIO_TYPES:
         sc = Scenario(f"{t}/0", t, 0)
         for name in sorted(PLANNERS):
             adapter = PlannerAdapter(make_planner(name), bench.privileged_state)
-            obs = bench.reset(sc, 0)
-            adapter.reset(sc)
-            done, n = False, 0
-            while not done:
-                out = bench.step(adapter.plan_fast(obs, adapter.encode(obs), None))
-                obs, done, n = out.observation, out.done, n + 1
-            result = bench.score()
-            assert n == 150 and 0 <= result.score <= 100 and not result.failed
+            ep = run_episode(bench, adapter, make_policy("never"), sc)
+            result = ep.result
+            assert len(ep.frames) == 150 and 0 <= result.score <= 100 and not result.failed
             assert all(len(v) == 150 for v in result.per_frame.values())

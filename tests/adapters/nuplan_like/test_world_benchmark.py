@@ -6,7 +6,9 @@ import pytest
 from asscg.adapters.nuplan_like.benchmark import NuplanLikeBenchmark
 from asscg.adapters.nuplan_like.planners import PlannerAdapter, make_planner
 from asscg.adapters.nuplan_like.world.trajectory import TrajectoryError
+from asscg.core.policies import make_policy
 from asscg.core.protocols import ClosedLoopBenchmark, Scenario
+from asscg.core.runner import run_episode
 
 SC = Scenario("high_lateral_acceleration/1", "high_lateral_acceleration", 1, "test")
 
@@ -17,14 +19,11 @@ def cache(tmp_path_factory):
 
 
 def _run(bench, name, frames=None):
+    """One episode of a reference planner through the core's frame step; ``frames``: stop early."""
+    if frames is not None:
+        bench.n_frames = frames
     adapter = PlannerAdapter(make_planner(name), bench.privileged_state)
-    obs = bench.reset(SC, 0)
-    adapter.reset(SC)
-    done, n = False, 0
-    while not done and (frames is None or n < frames):
-        out = bench.step(adapter.plan_fast(obs, adapter.encode(obs), None))
-        obs, done, n = out.observation, out.done, n + 1
-    return bench.score()
+    return run_episode(bench, adapter, make_policy("never"), SC).result
 
 
 def test_protocol_end_to_end_and_cache(cache):

@@ -4,10 +4,11 @@
   :class:`~asscg.adapters.nuplan_like.fastslow.fast_model.VectorEncoder` -> ``SceneTokens`` [N_TOKENS, d_model] + mask.
   Observations with NaN/inf raise ``ContractError`` naming the field (the runner records the episode as failed).
 * ``cues``: the gate's extra inputs, off by default (the paper's gate reads temporal context, buffer similarity
-  and elapsed time; ``cues=("difficulty", "uncertainty")`` is its confidence ablation). The two scalars are
-  always offered as signals for the hand-designed rows: ``difficulty`` (agents within 20 m of the ego and
-  non-green lights in the fast view) and ``uncertainty`` (normalised entropy of the unguided fast planner's
-  mode probabilities at this frame); both in [0, 1] and pure functions of the frame.
+  and elapsed time; ``cues=("difficulty", "uncertainty")`` is its confidence ablation). The scalars are also
+  offered as signals for the hand-designed rows: ``difficulty`` (agents within 20 m of the ego and non-green
+  lights in the fast view; always) and ``uncertainty`` (normalised entropy of the unguided fast planner's mode
+  probabilities at this frame; one more decoder pass, so only with ``signals=("difficulty", "uncertainty")`` or
+  as a cue); both in [0, 1] and pure functions of the frame.
 * ``query_slow``: the :class:`~asscg.adapters.nuplan_like.fastslow.slow_planner.DeliberativePlanner` -> ``Guidance``
   (latent [32], intent, measured compute time, and the decision itself as the payload). If it raises, the core
   falls back to CACHE (within the reuse age) or DROP and records the error; the control loop never stops.
@@ -130,6 +131,9 @@ class FastSlowAdapter:
             encodes has run out); ``None``: never.
         cues: which of the signals ("difficulty", "uncertainty") also enter the gate's cue vector, in this order
             of the tuple; default none (the paper's gate).
+        signals: the scalar signals offered to hand-designed rows (``difficulty``, ``uncertainty`` triggers);
+            ``uncertainty`` costs one more decoder pass per frame (counted in the encode time), so it is computed
+            only when listed here or in ``cues``.
     """
 
     name = ADAPTER_NAME
@@ -138,7 +142,8 @@ class FastSlowAdapter:
 
     def __init__(self, benchmark: Any = None, weights: str | Path | None = DEFAULT_WEIGHTS, slow_budget: int = 2,
                  slow: DeliberativePlanner | None = None, model: FastPlanner | None = None, seed: int = 0,
-                 reanchor: bool = False, guidance_horizon_s: float | None = None, cues: tuple[str, ...] = ()):
+                 reanchor: bool = False, guidance_horizon_s: float | None = None, cues: tuple[str, ...] = (),
+                 signals: tuple[str, ...] = ("difficulty",)):
         if model is None:
             if weights is None:
                 torch.manual_seed(seed)
@@ -152,7 +157,10 @@ class FastSlowAdapter:
         unknown = [c for c in cues if c not in self.CUE_NAMES]
         if unknown or len(set(cues)) != len(cues):
             raise ValueError(f"{self.name}: cues must be distinct names from {self.CUE_NAMES}, got {tuple(cues)}")
+        if any(c not in self.CUE_NAMES for c in signals):
+            raise ValueError(f"{self.name}: signals must be names from {self.CUE_NAMES}, got {tuple(signals)}")
         self.cue_names = tuple(cues)
+        self.signal_names = tuple(dict.fromkeys((*signals, *cues)))
         self.cue_dim = len(self.cue_names)
         self.reanchor = bool(reanchor)
         if guidance_horizon_s is not None and not guidance_horizon_s > 0:
@@ -175,9 +183,11 @@ class FastSlowAdapter:
         return SceneTokens(tokens[0].numpy(), mask[0].numpy(), source=self.name, payload=feats)
 
     def cues(self, observation: Observation, tokens: SceneTokens, guidance: BufferedGuidance | None) -> GateCues:
-        _, probs = self.plan_modes(tokens, None)
-        ent = -(probs * np.log(np.maximum(probs, 1e-9))).sum() / np.log(len(probs))
-        signals = {"difficulty": _difficulty(tokens.payload), "uncertainty": float(np.clip(ent, 0.0, 1.0))}
+        signals = {"difficulty": _difficulty(tokens.payload)}
+        if "uncertainty" in self.signal_names:  # one more decoder pass per frame: only when asked for
+            _, probs = self.plan_modes(tokens, None)
+            ent = -(probs * np.log(np.maximum(probs, 1e-9))).sum() / np.log(len(probs))
+            signals["uncertainty"] = float(np.clip(ent, 0.0, 1.0))
         vec = np.array([signals[c] for c in self.cue_names], np.float32)
         return GateCues(vec, signals, source=self.name)
 
@@ -238,5 +248,5 @@ def make_adapter(benchmark: Any = None, **options: Any) -> FastSlowAdapter:
 
 def make_untrained_adapter(benchmark: Any = None, **options: Any) -> FastSlowAdapter:
     """A randomly initialised fast planner with a budget-0 slow planner: for tests and smoke runs of the tooling
-    (``benchmark.adapter=asscg.adapters.nuplan_like.fastslow.adapter:make_untrained_adapter``); never for results."""
+    (``benchmark.adapter=nuplan_like.untrained``); never for results."""
     return FastSlowAdapter(benchmark, weights=None, slow_budget=options.pop("slow_budget", 0), **options)

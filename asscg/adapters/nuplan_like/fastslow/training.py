@@ -41,11 +41,14 @@ from torch.nn import functional as F
 
 from asscg.core.checkpoint import load_checkpoint, read_checkpoint_meta
 from asscg.core.config import load_config
+from asscg.core.policies import make_policy
 from asscg.core.protocols import Scenario
+from asscg.core.stepper import EpisodeStepper, run_stepper
 
 from ..benchmark import NuplanLikeBenchmark
 from ..manifests import SPLIT_SEED_BASE, ManifestError, seeds_split
 from ..paths import cache_root
+from ..planners.base import PlannerAdapter
 from ..planners.expert import ExpertPlanner
 from ..world.scenarios import GENERATOR_VERSION
 from . import features as fx
@@ -110,39 +113,77 @@ def _target(obs, traj) -> np.ndarray:
     return route_frame_target(obs, traj.xy[5::5][:16], traj.heading[5::5][:16])
 
 
+class _FrameExpert:
+    """The privileged expert, planning at most once per frame. It keeps state between calls, so the plan that
+    labels a frame must also be the one that drives it (``driver=None``): a second call would change the data."""
+
+    name = "expert"
+    privileged = True
+
+    def __init__(self):
+        self.expert = ExpertPlanner()
+        self._plan: tuple[int, object] | None = None
+
+    def reset(self, scenario) -> None:
+        self.expert.reset(scenario)
+        self._plan = None
+
+    def plan(self, priv):
+        frame = int(priv.observation.frame)
+        if self._plan is None or self._plan[0] != frame:
+            self._plan = (frame, self.expert.plan(priv))
+        return self._plan[1]
+
+
+class _Labeller:
+    """The driving schedule ``base`` with the labels of every ``stride``-th frame taken where it decides (after the
+    stepper's ``observe``, before the frame's slow call and fast plan): the observation's features, the expert's
+    plan in the output frame, and the latent of a separate slow planner ``slow`` on the same observation."""
+
+    learned = False
+    privileged = False
+
+    def __init__(self, base, stepper: EpisodeStepper, expert: _FrameExpert, slow: DeliberativePlanner, stride: int):
+        self.base, self.stepper, self.expert, self.slow, self.stride = base, stepper, expert, slow, int(stride)
+        self.name = base.name
+        self.feats: list[dict] = []
+        self.targets: list[np.ndarray] = []
+        self.latents: list[np.ndarray] = []
+        self.frames: list[int] = []
+
+    def reset(self, context) -> None:
+        self.expert.reset(context.scenario)
+        self.base.reset(context)
+
+    def act(self, inp):
+        obs = self.stepper.obs
+        traj = self.expert.plan(self.stepper.benchmark.privileged_state())  # every frame: the expert keeps state
+        if inp.frame % self.stride == 0:
+            self.feats.append(fx.featurize(obs))
+            self.targets.append(_target(obs, traj))
+            self.latents.append(encode_decision(self.slow.plan(obs), obs))
+            self.frames.append(inp.frame)
+        return self.base.act(inp)
+
+
 def collect_scene(bench: NuplanLikeBenchmark, scenario: Scenario, stride: int, slow: DeliberativePlanner,
                   driver: FastSlowAdapter | None = None, query_every: int | None = None) -> dict[str, np.ndarray]:
-    """Label one episode; ``driver`` None drives with the expert, else with the fast planner -- alone, or with
-    ``query_every`` guided by a slow query every that many frames, cached in between (its age fed as the
-    adapter would), so the labels cover the states that schedules with stale guidance reach."""
-    obs = bench.reset(scenario)
-    expert = ExpertPlanner()
-    expert.reset(scenario)
-    if driver is not None:
-        driver.reset(scenario)
-    feats, targets, latents, frames = [], [], [], []
-    z = None
-    cached = None
-    for t in range(bench.n_frames):
-        traj = expert.plan(bench.privileged_state())
-        if t % stride == 0:
-            feats.append(fx.featurize(obs))
-            targets.append(_target(obs, traj))
-            z = encode_decision(slow.plan(obs), obs)
-            latents.append(z)
-            frames.append(t)
-        plan = traj
-        if driver is not None:  # alone in stage (i) (its guidance path is not trained yet), else guided
-            tokens = driver.encode(obs)
-            if query_every and t % query_every == 0:
-                cached = driver.query_slow(obs, tokens).latent  # the adapter records its query frame (age)
-            plan = driver.plan_fast(obs, tokens, cached if query_every else None)
-        out = bench.step(plan)
-        obs = out.observation
-        if out.done:
-            break
-    data = fx.stack_features(feats)
-    data.update(target=np.stack(targets), latent=np.stack(latents), frame=np.asarray(frames, np.int32))
+    """Label one episode; ``driver`` None drives with the expert, else with the fast planner -- alone (``never``),
+    or with ``query_every`` guided by a slow query every that many frames, cached in between (``every_K``: the
+    buffer hands the cached latent to the planner with its age), so the labels cover the states that schedules
+    with stale guidance reach. The episode runs through the core's frame step (``EpisodeStepper``)."""
+    expert = _FrameExpert()
+    adapter = driver if driver is not None else PlannerAdapter(expert, privileged_source=bench.privileged_state)
+    # alone in stage (i) (its guidance path is not trained yet), else guided
+    schedule = f"every_{int(query_every)}" if driver is not None and query_every else "never"
+    stepper = EpisodeStepper(bench, adapter, scenario, policy_name=schedule).start()
+    labels = _Labeller(make_policy(schedule), stepper, expert, slow, stride)
+    run_stepper(stepper, labels)
+    if stepper.failure:  # the world or the planner raised (a cut-short episode only scores as incomplete)
+        raise RuntimeError(f"fast_train: the episode of {scenario.scene_id} failed: {stepper.failure}")
+    data = fx.stack_features(labels.feats)
+    data.update(target=np.stack(labels.targets), latent=np.stack(labels.latents),
+                frame=np.asarray(labels.frames, np.int32))
     return data
 
 

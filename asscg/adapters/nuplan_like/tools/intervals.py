@@ -1,14 +1,16 @@
 """Equivalent, effective and failure intervals of one episode (paper section 3.2), measured by re-simulation.
 
-For a scene and a base schedule (default ``every_10``), :func:`analyse_scene` runs the episode with the
-fast-slow adapter (synchronous slow calls, the core's ``GuidanceBuffer`` semantics) and at every frame t
+For a scene and a base schedule (default ``every_10``), :func:`analyse_scene` runs the episode through the core's
+frame step (:class:`~asscg.core.stepper.EpisodeStepper`, synchronous slow calls, the ``GuidanceBuffer`` rules)
+with the fast-slow adapter, and at every frame t
 
 * computes a **hypothetical re-query** latent z_t (the slow planner run on the frame's observation, not
   written to the buffer) and its cosine similarity to the buffered latent b_t;
-* at candidate frames (every ``every`` frames) snapshots the world, the adapter and the buffer, and rolls the
-  rest of the episode out twice from that same state: *query at t* (QUERY forced at t) and *no query at t*
-  (CACHE at t, DROP if the buffer is empty); every later frame follows the base schedule. ``delta_t =
-  score(query) - score(no query)`` (one of the two branches is the base episode itself).
+* at candidate frames t = every, 2 * every, ... snapshots the episode (``EpisodeStepper.fork``: world, adapter,
+  buffer) and rolls the rest of it out from that state under the other action at t (:class:`ForcedAction`):
+  *query at t* (QUERY) where the base does not query, *no query at t* (CACHE, DROP if the buffer is empty) where
+  it does; every later frame follows the base schedule. ``delta_t = score(query) - score(no query)`` (one of the
+  two branches is the base episode itself). Scores are the benchmark's (``EpisodeStepper.finish``).
 
 Two exact savings: with ``prune`` the rollout is skipped where it cannot produce a failure (a frame where the base
 does not query, in an episode whose base score is at most ``tau_perf``: the inserted query would have to score
@@ -24,7 +26,7 @@ Intervals, from those measurements:
 * **failure**: candidate frames with ``delta_t < -tau_perf`` (a fresh query makes the final score worse by more
   than tau_perf points); consecutive failure frames (one candidate step apart) merge into one interval.
 
-``asscg intervals --scene TYPE/SEED`` prints them and draws the timeline (``timeline.png``).
+``asscg nuplan-like intervals --scene TYPE/SEED`` prints them and draws the timeline (``timeline.png``).
 """
 
 from __future__ import annotations
@@ -37,11 +39,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from asscg.core.actions import QCD
-from asscg.core.buffer import GuidanceBuffer
+from asscg.core.actions import QCD, QCD_SPACE
 from asscg.core.io import atomic_write_json
 from asscg.core.policies import make_policy
-from asscg.core.protocols import EpisodeContext, GateInput, Scenario
+from asscg.core.protocols import Decision, EpisodeContext, GateInput, Scenario
+from asscg.core.runtime import RuntimeConfig
+from asscg.core.stepper import EpisodeStepper, run_stepper
 
 
 @dataclass(frozen=True)
@@ -99,47 +102,60 @@ def _cos(a: np.ndarray, b: np.ndarray) -> float:
     return float(a @ b / (na * nb))
 
 
-class _Episode:
-    """A steppable episode: benchmark world + adapter state + guidance buffer + base policy (forkable)."""
+class ForcedAction:
+    """A gate policy that proposes ``action`` at frame ``frame`` and defers to ``base`` at every other frame: the
+    alternative branch of a candidate frame, and the one place that forces an action.
 
-    def __init__(self, bench, adapter, policy, buffer, obs, t):
-        self.bench, self.adapter, self.policy, self.buffer, self.obs, self.t = bench, adapter, policy, buffer, obs, t
-        self.queries: list[int] = []
+    Args:
+        resumed: ``base`` is a copy taken mid-episode (at a snapshot), already reset and advanced to ``frame``;
+            ``reset`` then leaves it as it is, so a stateful base continues where the snapshot left it.
+    """
 
-    def fork(self) -> "_Episode":
-        b = copy.copy(self.bench)
-        b.world = copy.deepcopy(self.bench.world)
-        ep = _Episode(b, self.adapter.fork(), copy.deepcopy(self.policy), copy.deepcopy(self.buffer), self.obs,
-                      self.t)
-        ep.queries = list(self.queries)
-        return ep
+    learned = False
 
-    def decide(self, tokens) -> int:
-        inp = GateInput(self.t, tokens, self.buffer.reference(), self.buffer.empty, self.buffer.age(self.t) or 0,
-                        self.adapter.cues(self.obs, tokens))
-        return int(self.policy.act(inp).action)
+    def __init__(self, base: Any, frame: int, action: int, *, resumed: bool = False):
+        self.base, self.frame, self.action, self.resumed = base, int(frame), int(action), bool(resumed)
+        self.name = f"{base.name}+{QCD_SPACE.members[self.action]}@{self.frame}"
+        self.privileged = bool(base.privileged)
 
-    def step(self, forced: int | None = None, tokens=None) -> bool:
-        """One frame (``forced``: override the base schedule's action at this frame); True when done."""
-        tokens = tokens if tokens is not None else self.adapter.encode(self.obs)
-        proposed = self.decide(tokens) if forced is None else forced
-        res = self.buffer.resolve(proposed, self.t)  # the core's rules: an empty buffer forces QUERY
-        if res.applied == QCD.QUERY:
-            g = self.adapter.query_slow(self.obs, tokens)
-            self.buffer.write(g.latent, self.t)
-            self.queries.append(self.t)
-        guidance = self.buffer.read(res.applied)  # None under DROP (the null vector)
-        plan = self.adapter.plan_fast(self.obs, tokens, guidance)
-        out = self.bench.step(plan)
-        self.obs = out.observation
-        self.t += 1
-        return bool(out.done)
+    def reset(self, context: EpisodeContext) -> None:
+        if not self.resumed:
+            self.base.reset(context)
 
-    def finish(self) -> float:
-        while self.t < self.bench.n_frames:
-            if self.step():
-                break
-        return float(self.bench.score().score)
+    def act(self, inp: GateInput) -> Decision:
+        return Decision(self.action) if inp.frame == self.frame else self.base.act(inp)
+
+
+class _BaseProbe:
+    """The base policy of the measured episode, with the per-frame measurements taken where it decides (after the
+    stepper's ``observe``, before the frame's slow call): the hypothetical re-query z_t (the slow planner on this
+    frame's observation, not written to the buffer), its cosine to the buffered latent, and at candidate frames a
+    snapshot (the stepper forked, the base policy copied)."""
+
+    learned = False
+
+    def __init__(self, base: Any, stepper: EpisodeStepper, every: int):
+        self.base, self.stepper, self.every = base, stepper, int(every)
+        self.name, self.privileged = base.name, bool(base.privileged)
+        self.similarity: list[float] = []
+        self.snapshots: dict[int, tuple[EpisodeStepper, Any]] = {}
+
+    def reset(self, context: EpisodeContext) -> None:
+        self.base.reset(context)
+
+    def act(self, inp: GateInput) -> Decision:
+        st = self.stepper
+        z_t = st.adapter.query_slow(st.obs, st.tokens).latent
+        self.similarity.append(float("nan") if st.buffer.empty else _cos(z_t, st.buffer.reference()))
+        if inp.frame > 0 and inp.frame % self.every == 0:  # frame 0 is no candidate (as before v2)
+            self.snapshots[inp.frame] = (st.fork(), copy.deepcopy(self.base))
+        return self.base.act(inp)
+
+
+def _score(ep, what: str) -> float:
+    if ep.failed:
+        raise RuntimeError(f"intervals: {what} of {ep.scene_id} failed: {ep.result.reason}")
+    return float(ep.score)
 
 
 def _spans(frames: Sequence[int], n: int) -> list[tuple[int, int]]:
@@ -152,37 +168,32 @@ def analyse_scene(scenario: Scenario, cfg: IntervalConfig = IntervalConfig(), *,
     """Measure the intervals of one scene (see the module docstring).
 
     Args:
+        bench, adapter: a forkable benchmark and adapter (default: the nuplan_like benchmark and fast-slow adapter).
         known: an earlier measurement of this scene with the same base, thresholds and reuse age; its finite
             deltas are taken over for the candidate frames both runs share.
 
     Raises:
         ValueError: ``known`` is for another scene or its base episode does not replay identically.
+        RuntimeError: the base episode or a rollout failed (the world, the encoder or the fast planner raised).
     """
     # lazy: the defaults load highway-env and the fast planner; callers that pass both never need them
-    from ..benchmark import NuplanLikeBenchmark
-    from ..fastslow.adapter import FastSlowAdapter
+    if bench is None:
+        from ..benchmark import NuplanLikeBenchmark
 
-    bench = bench or NuplanLikeBenchmark()
-    adapter = adapter or FastSlowAdapter(bench)
-    policy = make_policy(cfg.base)
-    policy.reset(EpisodeContext(scenario, 0, bench.n_frames))
-    obs = bench.reset(scenario, 0)
-    adapter.reset(scenario)
-    ep = _Episode(bench, adapter, policy, GuidanceBuffer(adapter.guidance_dim, cfg.max_reuse_age), obs, 0)
+        bench = NuplanLikeBenchmark()
+    if adapter is None:
+        from ..fastslow.adapter import FastSlowAdapter
+
+        adapter = FastSlowAdapter(bench)
+    runtime = RuntimeConfig(mode="sync", max_reuse_age=cfg.max_reuse_age)
+    stepper = EpisodeStepper(bench, adapter, scenario, space=QCD_SPACE, policy_name=cfg.base, runtime=runtime,
+                             forkable=True).start()
+    probe = _BaseProbe(make_policy(cfg.base), stepper, cfg.every)
+    base = run_stepper(stepper, probe)
+    base_score = _score(base, "the base episode")
+    query_frames = [f.frame for f in base.frames if f.used == "fresh"]
     n = bench.n_frames
-    sims: list[float] = []
-    snaps: dict[int, tuple[_Episode, int]] = {}
-    while ep.t < n:
-        tokens = ep.adapter.encode(ep.obs)
-        z_t = ep.adapter.query_slow(ep.obs, tokens).latent  # hypothetical re-query; not written to the buffer
-        sims.append(float("nan") if ep.buffer.empty else _cos(z_t, ep.buffer.reference()))
-        if ep.t % cfg.every == 0 and ep.t > 0:  # frame 0 is always a QUERY (empty buffer)
-            base_action = ep.decide(tokens)
-            snaps[ep.t] = (ep.fork(), base_action)
-        if ep.step(tokens=tokens):
-            break
-    base_score = float(bench.score().score)
-    query_frames = list(ep.queries)
+    sims = probe.similarity
     reused: dict[int, float] = {}
     if known is not None:
         if known.scene_id != scenario.scene_id:
@@ -193,9 +204,9 @@ def analyse_scene(scenario: Scenario, cfg: IntervalConfig = IntervalConfig(), *,
                              f"{len(query_frames)}); its deltas cannot be reused")
         reused = {t: d for t, d in zip(known.candidates, known.delta) if np.isfinite(d)}
     deltas = []
-    cands = sorted(snaps)
+    cands = sorted(probe.snapshots)
     for t in cands:
-        snap, base_action = snaps[t]
+        snap, policy = probe.snapshots.pop(t)  # each snapshot rolls out once; drop it as soon as it is used
         base_queried = t in query_frames
         if t in reused:
             deltas.append(reused[t])
@@ -203,9 +214,9 @@ def analyse_scene(scenario: Scenario, cfg: IntervalConfig = IntervalConfig(), *,
         if cfg.prune and not base_queried and base_score <= cfg.tau_perf:
             deltas.append(float("nan"))  # the inserted query would need a score below 0 to be a failure
             continue
-        alt = snap.fork()
-        alt.step(forced=QCD.CACHE if base_queried else QCD.QUERY)
-        alt_score = alt.finish()
+        # the other branch: no query where the base queried (CACHE, DROP on an empty buffer), else a query
+        other = (QCD.DROP if snap.buffer.empty else QCD.CACHE) if base_queried else QCD.QUERY
+        alt_score = _score(run_stepper(snap, ForcedAction(policy, t, other, resumed=True)), f"the rollout at {t}")
         q_score, nq_score = (base_score, alt_score) if base_queried else (alt_score, base_score)
         deltas.append(q_score - nq_score)
     effective = _spans(query_frames, n)

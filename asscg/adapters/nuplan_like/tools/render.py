@@ -27,30 +27,33 @@ def _box(xy, heading, length, width):
 
 
 def run_episode(scenario_type: str, seed: int, planner: str = "idm", n_frames: int | None = None,
-                cache_dir: str | None = None, use_expert: bool = False):
-    """Run ``planner`` on scene (type, seed); returns the world (with its snapshots and plans)."""
-    # lazy: the world loads highway-env, and importing this module (``asscg render``) stays light
+                cache_dir: str | None = None):
+    """Run reference ``planner`` on scene (type, seed) through the core's frame step (the planner wrapped as a
+    ``PlannerAdapter``, gate row ``never``), as ``asscg eval --planner`` runs it: the benchmark's scene (its
+    accepted attempt) from its reset. Returns the benchmark's world, whose snapshots and plans are drawn.
+
+    Args:
+        n_frames: stop after this many frames (default: the whole episode).
+        cache_dir: the benchmark's expert-rollout cache (default ``$ASSCG_CACHE``).
+    """
+    # lazy: the world loads highway-env, and importing this module (``asscg nuplan-like render``) stays light
+    from asscg.core.policies import make_policy
     from asscg.core.protocols import Scenario
+    from asscg.core.stepper import EpisodeStepper, run_stepper
 
     from ..benchmark import NuplanLikeBenchmark
-    from ..planners import make_planner
-    from ..world.observation import build_observation, build_privileged
-    from ..world.scenarios import generate
-    from ..world.world import NuplanLikeWorld
+    from ..planners import PlannerAdapter, make_planner
 
-    p = make_planner(planner)
-    p.reset(None)
-    if use_expert:
-        bench = NuplanLikeBenchmark(cache_dir=cache_dir)
-        bench.reset(Scenario(f"{scenario_type}/{seed}", scenario_type, seed, "render"))
-        world = bench.world
-    else:
-        world = NuplanLikeWorld(generate(scenario_type, seed), f"{scenario_type}/{seed}")
-    limit = world.n_frames if n_frames is None else min(n_frames, world.n_frames)
-    while world.frame < limit:
-        obs = build_privileged(world) if p.privileged else build_observation(world)
-        world.step(p.plan(obs))
-    return world
+    bench = NuplanLikeBenchmark(cache_dir=cache_dir)
+    if n_frames is not None:  # the stepper ends the episode after the benchmark's n_frames
+        bench.n_frames = max(1, min(int(n_frames), bench.n_frames))
+    adapter = PlannerAdapter(make_planner(planner), privileged_source=bench.privileged_state)
+    scenario = Scenario(f"{scenario_type}/{seed}", scenario_type, int(seed), "render")
+    stepper = EpisodeStepper(bench, adapter, scenario, policy_name="never").start()
+    run_stepper(stepper, make_policy("never"))  # a cut-short episode scores as incomplete: not drawn, not an error
+    if stepper.failure:
+        raise RuntimeError(f"render: the episode of {scenario.scene_id} failed: {stepper.failure}")
+    return bench.world
 
 
 def render_world(world, out: str | Path, fps: int = 10, view_m: float = 60.0, every: int = 1) -> Path:
