@@ -13,9 +13,9 @@ def nuplan_like(**options):
     return make_suite(**options)
 
 
-@BENCHMARKS.register("navsim_like")
-def navsim_like(**options):
-    """One shot, NAVSIM v1.1 PDMS on snapshots of nuplan_like expert rollouts (``asscg.adapters.navsim_like``)."""
-    from .adapters.navsim_like.suite import make_suite
+# navsim_like: a SuiteFactory in a light module (torch, OpenCV and the scenes load when the suite is built).
+from .adapters.navsim_like.suite import NAVSIM_BRANCHES, NAVSIM_LIKE  # noqa: E402
+from .core.registry import ADAPTERS  # noqa: E402
 
-    return make_suite(**options)
+BENCHMARKS.add("navsim_like", NAVSIM_LIKE)
+ADAPTERS.add("navsim_like.branches", NAVSIM_BRANCHES)

@@ -4,8 +4,8 @@ Modules, one job each: ``scene`` (the frozen scene record), ``generate`` (snapsh
 ``store`` (Parquet shards + versioned manifests), ``camera`` (OpenCV pinhole rendering), ``simulate``
 (10 Hz resampling, batch LQR tracker, kinematic bicycle), ``pdms`` (the PDM score), ``planners``
 (PDM-Closed, constant velocity), ``models`` / ``train_branch`` (fast and slow branches), ``adapter``
-(the one-shot fast-slow adapter), ``gate`` (binary gate training), ``run`` (presets, training, result tables),
-``suite``.
+(the one-shot benchmark and fast-slow adapter), ``options`` (the typed ``benchmark.options``), ``suite`` (the
+``SuiteFactory``: the gate is trained and evaluated by the core pipeline), ``cli`` (``asscg navsim-like ...``).
 """
 
 NAVSIM_LIKE_VERSION = "nv-2"

@@ -2,18 +2,17 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from asscg.core.protocols import Decision, GateCues, Scenario, SceneTokens, ScoreBreakdown
+from asscg.core.protocols import GateCues, Scenario, SceneTokens, ScoreBreakdown
 
 from .camera import CameraConfig, Renderer
 from .models import POSE_SCALE, to_tensor
 from .pdms import score_proposals, scene_lane_map
-from .planners import constant_velocity, pdm_closed
+from .planners import pdm_closed
 from .scene import HISTORY_IDX, Scene
 from .simulate import check_poses
 from .store import SceneStore
@@ -25,25 +24,42 @@ CONSISTENCY_DIM = 1
 
 
 class NavsimLikeBenchmark:
-    """``scenes(split)`` from the store; ``score(scene, poses)`` = PDMS with PDM-Closed as EP reference."""
+    """The one-shot benchmark (``OneShotBenchmark``): ``scenes(split)`` from the store, ``load(scenario)``,
+    ``score(scene, poses)`` = PDMS with PDM-Closed as the EP reference.
+
+    It keeps no per-episode state, only caches of deterministic results: the loaded scenes, each scene's lane map
+    and PDM-Closed poses, and the score of each (scene, trajectory) already scored (a trajectory is scored once per
+    process however many rollouts produce it; scoring is not part of any latency column). A copy shares the caches
+    (``copy.deepcopy`` returns the benchmark itself: the core copies the world per lock-step rollout).
+    """
 
     name = "navsim_like"
 
     def __init__(self, store: SceneStore | None = None):
         self.store = store or SceneStore()
         self._scenes: dict[str, Scene] = {}
+        self._splits: dict[str, list[Scenario]] = {}
         self._ref: dict[str, tuple] = {}
-        self.current: Scene | None = None
-        self.branch_scores: dict[str, tuple[float, float]] = {}  # privileged: (fast, slow) PDMS per scene
+        self._scores: dict[tuple[str, bytes], ScoreBreakdown] = {}
+
+    def __deepcopy__(self, memo) -> "NavsimLikeBenchmark":
+        return self
 
     def scenes(self, split: str) -> list[Scenario]:
-        loaded = self.store.load(split)
-        self._scenes.update(loaded)
-        return [Scenario(s.scene_id, s.scenario_type, s.seed, split, {"t0_frame": s.t0_frame}) for s in loaded.values()]
+        if split not in self._splits:
+            loaded = self.store.load(split)
+            self._scenes.update(loaded)
+            self._splits[split] = [Scenario(s.scene_id, s.scenario_type, s.seed, split, {"t0_frame": s.t0_frame})
+                                   for s in loaded.values()]
+        return list(self._splits[split])
 
     def load(self, scenario: Scenario) -> Scene:
-        self.current = self._scenes[scenario.scene_id]
-        return self.current
+        if scenario.scene_id not in self._scenes and scenario.split:
+            self.scenes(scenario.split)  # a worker process loads a split on its first scene
+        try:
+            return self._scenes[scenario.scene_id]
+        except KeyError:
+            raise KeyError(f"navsim_like: scene {scenario.scene_id!r} is not in split {scenario.split!r}") from None
 
     def reference(self, scene: Scene):
         """(lane map, PDM-Closed poses) of a scene, computed once."""
@@ -52,23 +68,21 @@ class NavsimLikeBenchmark:
             self._ref[scene.scene_id] = (lm, pdm_closed(scene, lm))
         return self._ref[scene.scene_id]
 
-    def score_many(self, scene: Scene, poses) -> np.ndarray:
-        """PDMS [N] of several trajectories, each normalised against PDM-Closed only (as NAVSIM scores one
-        prediction per run), simulated in one batch."""
+    def score_many(self, scene: Scene, poses) -> list:
+        """PDMS results of several trajectories, each normalised against PDM-Closed only (as NAVSIM scores one
+        prediction per run)."""
         poses = check_poses(poses, where=f"scene {scene.scene_id}: trajectory")
         lm, ref = self.reference(scene)
-        out = []
-        for p in poses:
-            out.append(score_proposals(scene, np.stack([ref, p]), lm))
-        return out
+        return [score_proposals(scene, np.stack([ref, p]), lm) for p in poses]
 
     def score(self, scene: Scene, trajectory) -> ScoreBreakdown:
-        res = self.score_many(scene, trajectory)[0]
-        return ScoreBreakdown(float(res.score[1]), res.row(1))
-
-    def privileged_state(self):
-        """The oracle's view: this scene's precomputed (fast, slow) PDMS."""
-        return self.branch_scores[self.current.scene_id]
+        poses = check_poses(trajectory, where=f"scene {scene.scene_id}: trajectory")
+        key = (scene.scene_id, np.ascontiguousarray(poses, dtype=np.float64).tobytes())
+        if key not in self._scores:
+            res = self.score_many(scene, poses)[0]
+            self._scores[key] = ScoreBreakdown(float(res.score[1]), res.row(1))
+        cached = self._scores[key]
+        return ScoreBreakdown(cached.score, dict(cached.components))
 
 
 class NavsimAdapter:
@@ -80,8 +94,10 @@ class NavsimAdapter:
     from the previous 2 Hz history frame (0.5 s earlier, same ego status), compared at the 7 shared times: a plan
     that jumps between two frames 0.5 s apart is one the fast branch is unsure of. It costs one more fast pass
     (part of the fast side's measured latency). Off by default (cues of 32): measured, it did not help the gate
-    (docs/navsim_like.md); ``Preset.consistency_cue`` turns it on for a run, and evaluation follows the trained
-    gate's cue size (``consistency_of_gate``).
+    (docs/navsim_like.md); ``benchmark.options.consistency_cue`` turns it on for a run (the core refuses a gate
+    checkpoint whose cue size does not match the adapter's).
+
+    The branches are stateless at inference, so a copy shares them (``copy.deepcopy`` returns the adapter itself).
     """
 
     name = "navsim_like"
@@ -93,6 +109,9 @@ class NavsimAdapter:
         self.consistency = bool(consistency)
         self.r_fast = Renderer(CameraConfig(self.fast.cfg.img_w, self.fast.cfg.img_h))
         self.r_slow = Renderer(CameraConfig(self.slow.cfg.img_w, self.slow.cfg.img_h))
+
+    def __deepcopy__(self, memo) -> "NavsimAdapter":
+        return self
 
     @property
     def cue_dim(self) -> int:
@@ -131,75 +150,22 @@ class NavsimAdapter:
         return self._run(self.slow, self.r_slow, scene)[0]
 
 
-def consistency_of_gate(meta: dict) -> bool:
-    """Whether a gate checkpoint (its metadata) was trained with the consistency cue, read from its cue size."""
-    cue_dim = int(meta["cue_dim"])
-    if cue_dim not in (TRAJ_DIM + STATUS_DIM, TRAJ_DIM + STATUS_DIM + CONSISTENCY_DIM):
-        raise ValueError(f"navsim_like: gate cue_dim {cue_dim} fits neither cue layout "
-                         f"({TRAJ_DIM + STATUS_DIM} or {TRAJ_DIM + STATUS_DIM + CONSISTENCY_DIM})")
-    return cue_dim == TRAJ_DIM + STATUS_DIM + CONSISTENCY_DIM
+class PlannerBranch:
+    """A reference planner as a ``OneShotAdapter``: its trajectory is the 'fast branch'; it has no slow branch.
+    The rows ``pdm_closed`` (privileged: the map and the agents' current tracks), ``constant_velocity`` and
+    ``expert_log`` (privileged: the logged future) run it alone with the ``never`` row."""
 
+    token_dim, cue_dim = 1, 0
 
-class PlannerAdapter:
-    """A reference planner as the 'fast branch' (no slow branch): rows pdm_closed / constant_velocity."""
+    def __init__(self, name: str, plan):
+        self.name, self.plan = name, plan
 
-    def __init__(self, name: str, benchmark: NavsimLikeBenchmark):
-        self.name, self.bench = name, benchmark
-        self.token_dim, self.cue_dim = 1, 0
+    def __deepcopy__(self, memo) -> "PlannerBranch":
+        return self  # stateless
 
     def run_fast(self, scene: Scene):
-        poses = self.bench.reference(scene)[1] if self.name == "pdm_closed" else constant_velocity(scene)
-        return poses, SceneTokens(np.zeros((1, 1)), np.ones(1, bool), self.name), GateCues()
+        return self.plan(scene), SceneTokens(np.zeros((1, 1), np.float32), np.ones(1, bool), self.name), \
+            GateCues(source=self.name)
 
     def run_slow(self, scene: Scene):
-        raise RuntimeError(f"{self.name} has no slow branch")
-
-
-class FixedBranch:
-    """Always FAST or always SLOW."""
-
-    learned, privileged = False, False
-
-    def __init__(self, name: str, action: int):
-        self.name, self.action = name, action
-
-    def reset(self, context) -> None:
-        pass
-
-    def act(self, inp) -> Decision:
-        return Decision(self.action)
-
-
-class RandomMatched:
-    """SLOW with probability ``ratio`` (the learned gate's slow usage), seeded per scene."""
-
-    learned, privileged = False, False
-
-    def __init__(self, ratio: float, seed: int = 0):
-        self.name, self.ratio, self.seed = "random_matched", float(ratio), seed
-
-    def reset(self, context) -> None:
-        self.rng = np.random.default_rng([self.seed, abs(hash(context.scenario.scene_id)) % (2 ** 31)])
-
-    def act(self, inp) -> Decision:
-        return Decision(int(self.rng.random() < self.ratio))
-
-
-class Oracle:
-    """Per-scene better branch (FAST on ties: it is cheaper). Privileged: reads both branches' PDMS."""
-
-    learned, privileged = False, True
-    name = "oracle"
-
-    def reset(self, context) -> None:
-        pass
-
-    def act(self, inp) -> Decision:
-        fast, slow = inp.privileged
-        return Decision(int(slow > fast))
-
-
-def timed(fn, *args):
-    t0 = time.perf_counter()
-    out = fn(*args)
-    return out, time.perf_counter() - t0
+        raise RuntimeError(f"navsim_like: the planner {self.name!r} has no slow branch")

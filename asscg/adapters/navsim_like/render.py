@@ -1,5 +1,5 @@
-"""``asscg render --benchmark navsim_like --scene ID --out FILE.png``: the front camera beside a top-down view
-with the expert (green), PDM-Closed (yellow) and, given a run's models dir, the fast (blue) and slow (red)
+"""``asscg navsim-like render --scene ID --out FILE.png``: the front camera beside a top-down view with the expert
+(green), PDM-Closed (yellow) and, given a folder of trained branches, the fast (blue) and slow (red)
 trajectories."""
 
 from __future__ import annotations
