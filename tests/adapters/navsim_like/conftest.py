@@ -48,3 +48,44 @@ def straight(speed=10.0, y=0.0, decel=0.0):
 @pytest.fixture
 def scene_factory():
     return make_scene
+
+
+TINY_TYPE = "changing_lane"
+
+
+def tiny_options(root, **extra) -> dict:
+    """``benchmark.options`` of a tiny instance over the hand-built store at ``root`` (see ``tiny_store``)."""
+    return {"types": [TINY_TYPE], "t0_frames": [10], "val_t0_frames": [10], "train_seeds": 1, "val_seeds": 1,
+            "test_seeds": 1, "fast_epochs": 1, "slow_epochs": 1, "batch_size": 4, "workers": 1,
+            "scene_root": str(root), **extra}
+
+
+def tiny_overrides(root, **extra) -> list[str]:
+    """``tiny_options`` as CLI overrides."""
+    return [f"benchmark.options.{k}={json.dumps(v)}" for k, v in tiny_options(root, **extra).items()]
+
+
+def tiny_store(root, **extra):
+    """navtrain, navval and navtest of two hand-built scenes each (a free road; a slower car ahead), with the
+    manifests the options of ``tiny_options`` expect, so a run's prepare stage generates nothing."""
+    import dataclasses
+
+    from asscg.adapters.navsim_like.options import NavsimLikeOptions
+    from asscg.adapters.navsim_like.store import SceneStore, _spec_dict, versions, write_shard
+    from asscg.adapters.navsim_like.suite import split_specs
+    from asscg.core.io import sha256_file
+
+    opts = tiny_options(root, **extra)
+    o = NavsimLikeOptions(**{k: tuple(v) if isinstance(v, list) else v for k, v in opts.items()})
+    store = SceneStore(root)
+    for spec in split_specs(o):
+        scenes = [dataclasses.replace(make_scene(agents), scene_id=f"{TINY_TYPE}/{spec.seed0 + i}/10",
+                                      scenario_type=TINY_TYPE, seed=spec.seed0 + i, t0_frame=10)
+                  for i, agents in enumerate([(), [{"xy0": (30.0, 0.0), "v": (4.0, 0.0)}]])]
+        d = store.manifest_path(spec.name).parent
+        write_shard(d / f"{TINY_TYPE}.parquet", scenes)
+        man = {**versions(), "split": spec.name, "spec": _spec_dict(spec),
+               "shards": {TINY_TYPE: {"file": f"{TINY_TYPE}.parquet", "sha256": sha256_file(d / f"{TINY_TYPE}.parquet"),
+                                      "scene_ids": [s.scene_id for s in scenes]}}}
+        store.manifest_path(spec.name).write_text(json.dumps(man))
+    return store

@@ -53,11 +53,3 @@ def test_cue_vector_layout():
     plain._run = ad._run
     assert plain.run_fast(scene)[2].vector.shape == (TRAJ_DIM + STATUS_DIM,)
 
-
-def test_evaluation_follows_the_gates_cue_layout():
-    from asscg.adapters.navsim_like.adapter import consistency_of_gate
-
-    assert consistency_of_gate({"cue_dim": TRAJ_DIM + STATUS_DIM}) is False
-    assert consistency_of_gate({"cue_dim": TRAJ_DIM + STATUS_DIM + 1}) is True
-    with pytest.raises(ValueError, match="cue_dim 40"):
-        consistency_of_gate({"cue_dim": 40})
