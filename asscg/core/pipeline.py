@@ -286,12 +286,14 @@ def train_sft_stage(run: Run, schedules: list[EpisodeArrays], seed: int) -> Path
     return stem
 
 
-def collect_behaviour(run: Run, stem: Path, tag: str, seed: int, round_idx: int) -> list[EpisodeArrays]:
-    """R behaviour rollouts of the gate ``stem`` on every training scene."""
+def collect_behaviour(run: Run, stem: Path, tag: str, seed: int, round_idx: int,
+                      scenes: Sequence[Scenario] | None = None) -> list[EpisodeArrays]:
+    """R behaviour rollouts of the gate ``stem`` on every training scene (or on ``scenes``, e.g. one fold)."""
     c = run.cfg.collect
     spec = PolicySpec("learned", tag, checkpoint=str(stem), sample=True,
                       behaviour=dataclasses.asdict(run.cfg.behaviour), allowed_actions=run.cfg.train.allowed_actions)
-    scenes = run.scenarios(c.split or run.suite.splits.train, c.max_per_type)
+    if scenes is None:
+        scenes = run.scenarios(c.split or run.suite.splits.train, c.max_per_type)
     # The R rollouts of a scene run in lockstep: one batched gate call per frame for all of them.
     tasks = [GroupTask(run.ref, spec, s,
                        tuple(seed * 1_000_003 + round_idx * 10_007 + r for r in range(c.rollouts)),
