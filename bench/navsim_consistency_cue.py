@@ -5,7 +5,7 @@ Scores both branches on every ``--every``-th navval scene and prints AUCs of the
 "fast below slow by more than --big points", its correlation with slow - fast, and slow - fast above / below
 quantiles of the cue.
 
-    ASSCG_NAVSIM_SCENES=... .venv/bin/python bench/navsim_consistency_cue.py --models RUN/models --every 2
+    ASSCG_NAVSIM_SCENES=... .venv/bin/python bench/navsim_consistency_cue.py --branches RUN/branches --every 2
 """
 
 import argparse
@@ -28,13 +28,13 @@ def auc(score: np.ndarray, positive: np.ndarray) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--models", type=Path, required=True)
+    ap.add_argument("--branches", type=Path, required=True, help="a run's trained branches (RUN/branches)")
     ap.add_argument("--every", type=int, default=1, help="score every k-th navval scene (store order)")
     ap.add_argument("--big", type=float, default=10.0, help="a large fast failure: fast below slow by this [PDMS]")
     args = ap.parse_args()
     torch.set_num_threads(1)
     bench = NavsimLikeBenchmark(SceneStore())
-    adapter = NavsimAdapter(args.models)  # the cue is computed here once, not also inside run_fast
+    adapter = NavsimAdapter(args.branches)  # the cue is computed here once, not also inside run_fast
     cue, fast, slow = [], [], []
     for sc in bench.scenes("navval")[:: args.every]:
         scene = bench.load(sc)

@@ -2,7 +2,7 @@
 truncated-diffusion head, scored on navtest (branch PDMS, sub-metrics, latency per scene). Writes OUT/heads.json.
 
     .venv/bin/python bench/navsim_heads.py --out runs/navsim_heads --branch fast --epochs 30
-    .venv/bin/python bench/navsim_heads.py --out runs/navsim_heads --heads mlp,diffusion --mlp-stem RUN/models/fast
+    .venv/bin/python bench/navsim_heads.py --out runs/navsim_heads --heads mlp,diffusion --mlp-stem RUN/branches/fast
 """
 
 import argparse
@@ -15,7 +15,7 @@ import torch
 from asscg.adapters.navsim_like.adapter import NavsimLikeBenchmark
 from asscg.adapters.navsim_like.camera import CameraConfig, Renderer
 from asscg.adapters.navsim_like.models import to_tensor
-from asscg.adapters.navsim_like.run import BATCH_SIZE
+from asscg.adapters.navsim_like.options import NavsimLikeOptions
 from asscg.adapters.navsim_like.store import SceneStore
 from asscg.adapters.navsim_like.train_branch import branch_inputs, load_branch, train_branch
 from asscg.core.io import atomic_write_json
@@ -57,7 +57,8 @@ def main():
         if head == "mlp" and args.mlp_stem:  # an already trained MLP-head branch (e.g. the demo's, same data)
             stem = args.mlp_stem
         else:
-            stem = train_branch(args.branch, train, args.out, epochs=args.epochs, head=head, batch_size=BATCH_SIZE,
+            stem = train_branch(args.branch, train, args.out, epochs=args.epochs, head=head,
+                                batch_size=NavsimLikeOptions().batch_size,
                                 stem_name=f"{args.branch}_{head}")
         train_s = time.perf_counter() - t0
         res = score_branch(bench, load_branch(stem, args.branch), test)
