@@ -13,6 +13,7 @@ rows' episodes (``asscg.core.pipeline.evaluate``).
 
 from __future__ import annotations
 
+import hashlib
 import re
 from typing import Any, Sequence
 
@@ -26,10 +27,16 @@ from .registry import POLICIES
 from .sampling import BehaviourConfig, greedy_action, sample_action
 
 
+def _scene_hash(scene_id: str) -> int:
+    """A stable 63-bit hash of the whole scene id (the same in every process, unlike ``hash``)."""
+    return int.from_bytes(hashlib.blake2b(scene_id.encode(), digest_size=8).digest(), "little") >> 1
+
+
 def _seeded_rng(context: EpisodeContext, salt: int) -> np.random.Generator:
-    # One stream per (rollout seed, scene, policy kind) so results do not depend on execution order.
-    scene_hash = int.from_bytes(context.scenario.scene_id.encode()[:16].ljust(16, b"\0"), "little") % (2**63)
-    return np.random.default_rng([int(context.seed) & 0xFFFFFFFF, scene_hash, salt])
+    # One stream per (rollout seed, scene, policy kind) so results do not depend on execution order. The whole id
+    # is hashed: ids that share a long prefix (navsim_like's TYPE/SEED/T0, synthetic's split-NNNN) get their own
+    # stream.
+    return np.random.default_rng([int(context.seed) & 0xFFFFFFFF, _scene_hash(context.scenario.scene_id), salt])
 
 
 class _FixedPolicy:

@@ -185,3 +185,20 @@ def test_lockstep_rollouts_equal_sequential_ones(suite):
         assert a.score == b.score and a.episode_id == b.episode_id
         np.testing.assert_allclose([f.log_prob for f in a.frames], [f.log_prob for f in b.frames], atol=1e-5)
     assert len({tuple(f.action for f in e.frames) for e in lock}) > 1  # different seeds explore differently
+
+
+def test_random_rows_draw_per_scene_even_when_ids_share_a_long_prefix():
+    """Each scene gets its own random stream: ids that differ only after their first 16 bytes (navsim_like's
+    TYPE/SEED/T0, synthetic's split-NNNN) must not draw the same actions."""
+    from asscg.core.actions import BINARY_SPACE
+    from asscg.core.protocols import EpisodeContext, Scenario
+
+    def first_draw(scene_id: str) -> int:
+        policy = make_policy("random_matched", space=BINARY_SPACE, ratio=[1, 1])
+        policy.reset(EpisodeContext(Scenario(scene_id, "t", 0), 0, 1))
+        return policy.act(None).action
+
+    for prefix in ("behind_long_vehicle/32000/", "train-00"):
+        draws = [first_draw(f"{prefix}{i}") for i in range(40)]
+        assert 10 < sum(draws) < 30, (prefix, draws)
+    assert first_draw("changing_lane/32000/10") == first_draw("changing_lane/32000/10")  # stable
