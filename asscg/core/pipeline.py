@@ -351,7 +351,8 @@ _LEARNED_PRIMARY = ("sft_grpo", "sft_ppo", "sft")
 
 def schedule_oracle(run: Run, episodes: Sequence[EpisodeRecord]) -> list[EpisodeRecord]:
     """The privileged per-scene oracle over fixed schedules: for each scene the episode with the best score,
-    then the fewest costly actions, then the row name (one shot: the better branch, FAST on ties)."""
+    then the fewest costly actions, then the row name (one shot: the better branch, FAST on ties). Scenes come in
+    the order they were first evaluated, as in every other row (so its means are summed in the same order)."""
     best: dict[str, EpisodeRecord] = {}
 
     def key(ep: EpisodeRecord):
@@ -360,7 +361,7 @@ def schedule_oracle(run: Run, episodes: Sequence[EpisodeRecord]) -> list[Episode
     for ep in episodes:
         if ep.scene_id not in best or key(ep) < key(best[ep.scene_id]):
             best[ep.scene_id] = ep
-    return [best[s] for s in sorted(best)]
+    return list(best.values())
 
 
 def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | None = None,
