@@ -207,3 +207,20 @@ def test_fork_needs_the_declared_capability(suite):
     stepper = EpisodeStepper(suite.benchmark, suite.adapter, scene, policy_name="every_5").start()
     with pytest.raises(ContractError, match="fork"):
         stepper.fork()  # the synthetic suite does not declare the fork capability
+
+
+def test_random_rows_draw_per_scene_even_when_ids_share_a_long_prefix():
+    """Each scene gets its own random stream: ids that differ only after their first 16 bytes (navsim_like's
+    TYPE/SEED/T0, synthetic's split-NNNN) must not draw the same actions."""
+    from asscg.core.actions import BINARY_SPACE
+    from asscg.core.protocols import EpisodeContext, Scenario
+
+    def first_draw(scene_id: str) -> int:
+        policy = make_policy("random_matched", space=BINARY_SPACE, ratio=[1, 1])
+        policy.reset(EpisodeContext(Scenario(scene_id, "t", 0), 0, 1))
+        return policy.act(None).action
+
+    for prefix in ("behind_long_vehicle/32000/", "train-00"):
+        draws = [first_draw(f"{prefix}{i}") for i in range(40)]
+        assert 10 < sum(draws) < 30, (prefix, draws)
+    assert first_draw("changing_lane/32000/10") == first_draw("changing_lane/32000/10")  # stable
