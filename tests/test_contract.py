@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from asscg.core.actions import ActionSpace
+from asscg.core.config import ConfigError
 from asscg.core.policies import make_policy
 from asscg.core.protocols import Capability, ClosedLoopAdapter, ClosedLoopBenchmark, Scenario, Suite
 from asscg.core.registry import ADAPTERS, BENCHMARKS
@@ -42,7 +43,7 @@ def test_suite_contract(name, tmp_path):
     for attr in ("token_dim", "guidance_dim", "cue_dim"):
         assert isinstance(getattr(adapter, attr), int), attr
     check_capabilities(suite, adapter)
-    with pytest.raises(Exception, match="benchmark.options"):
+    with pytest.raises(ConfigError, match="benchmark.options.no_such_option"):
         factory.load_options({"no_such_option": 1})
     scene = _first_scene(suite)
     space = suite.space

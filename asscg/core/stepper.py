@@ -25,6 +25,7 @@ so a batched driver (N scenes in lock-step, one forward pass across them) can be
 
 from __future__ import annotations
 
+import copy
 import time
 from typing import Any
 
@@ -234,8 +235,6 @@ class EpisodeStepper:
                                 "declare the 'fork' capability")
         if self.slow.pending:
             raise ContractError("cannot fork an episode while a slow call is in flight (use the sync runtime)")
-        import copy
-
         other = copy.copy(self)
         other.benchmark, other.adapter = self.benchmark.fork(), self.adapter.fork()
         other.buffer = self.buffer.snapshot()
