@@ -20,6 +20,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from .config import ConfigError
 from .actions import QCD_SPACE, ActionSpace
 from .gate_io import GateFrame
 from .protocols import Decision, EpisodeContext, GateInput
@@ -158,6 +159,10 @@ class RandomMatched(_FixedPolicy):
         return Decision(a, float(np.log(self.p[a])), tuple(self.p))
 
 
+class MissingSignal(ConfigError):
+    """A trigger row reads a signal the adapter does not offer: a misconfigured run, not a failed episode."""
+
+
 class _SignalTrigger(_FixedPolicy):
     signal = ""
 
@@ -170,8 +175,10 @@ class _SignalTrigger(_FixedPolicy):
 
     def act(self, inp: GateInput) -> Decision:
         if self.signal not in inp.cues.signals:
-            raise KeyError(f"policy {self.name!r} needs the adapter signal {self.signal!r}; "
-                           f"this adapter provides: {sorted(inp.cues.signals) or 'none'}")
+            source = inp.cues.source or "the adapter"
+            raise MissingSignal(f"policy {self.name!r} needs the signal {self.signal!r}, which {source} does not "
+                                f"offer (it offers: {sorted(inp.cues.signals) or 'none'}); switch it on in the "
+                                f"adapter's options (benchmark.adapter_options) or drop the row")
         fire = inp.cues.signals[self.signal] >= self.threshold and (inp.buffer_empty or inp.dt >= self.min_interval)
         return Decision(int(self.space.costly) if fire else self._between())
 

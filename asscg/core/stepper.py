@@ -29,6 +29,7 @@ import copy
 import time
 from typing import Any
 
+from .config import ConfigError
 from .actions import QCD_SPACE, ActionSpace
 from .buffer import GuidanceBuffer
 from .protocols import ContractError, Decision, EpisodeContext, GateInput, Scenario, ScoreBreakdown
@@ -258,7 +259,8 @@ class EpisodeStepper:
 
 
 def run_stepper(stepper: EpisodeStepper, policy: Any) -> EpisodeRecord:
-    """Drive one started stepper with a gate policy to the end; a policy that raises fails the episode."""
+    """Drive one started stepper with a gate policy to the end; a policy that raises fails the episode, except
+    with a ``ConfigError``, which is raised: the run is misconfigured and every episode would fail alike."""
     try:
         policy.reset(stepper.context)
     except Exception as exc:
@@ -268,6 +270,8 @@ def run_stepper(stepper: EpisodeStepper, policy: Any) -> EpisodeRecord:
             t0 = time.perf_counter()
             decision = policy.act(inp)
             gate_s = time.perf_counter() - t0
+        except ConfigError:
+            raise  # a misconfigured run (e.g. a row reading a signal no adapter offers) fails every episode alike
         except Exception as exc:
             stepper.fail(f"{type(exc).__name__}: {exc}")
             break

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from asscg.core.actions import QCD
-from asscg.core.policies import make_policy
-from asscg.core.protocols import Decision
+from asscg.core.policies import MissingSignal, make_policy
+from asscg.core.protocols import Decision, GateCues
 from asscg.core.runner import run_episode
 from asscg.core.runtime import RuntimeConfig
 from asscg.core.suite import make_suite
@@ -158,6 +158,18 @@ def test_determinism_and_policy_seeding(suite):
 def test_signal_policies_need_their_signal(suite):
     ep = run_episode(suite.benchmark, suite.adapter, make_policy("difficulty", threshold=0.0), _scene(suite))
     assert all(f.action == QCD.QUERY for f in ep.frames)
+    # an adapter without the signal: the run stops with the cause named, rather than with 0-score episodes
+    class NoUncertainty(SimpleNamespace):
+        def cues(self, obs, tokens, guidance):
+            cues = suite.adapter.cues(obs, tokens, guidance)
+            return GateCues(cues.vector, {"difficulty": cues.signals["difficulty"]}, source="no_uncertainty")
+
+    a = suite.adapter
+    adapter = NoUncertainty(name="no_uncertainty", token_dim=a.token_dim, guidance_dim=a.guidance_dim,
+                            cue_dim=a.cue_dim, reset=a.reset, encode=a.encode, query_slow=a.query_slow,
+                            plan_fast=a.plan_fast)
+    with pytest.raises(MissingSignal, match="'uncertainty'.*no_uncertainty.*offers: \\['difficulty'\\]"):
+        run_episode(suite.benchmark, adapter, make_policy("uncertainty"), _scene(suite))
     with pytest.raises(ValueError, match="stride"):
         make_policy("every_0")
     with pytest.raises(ValueError, match="ratio"):

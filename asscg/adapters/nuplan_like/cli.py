@@ -70,12 +70,28 @@ def grid(out: Path = typer.Option(..., "--out", "-o", help="output directory"),
          max_per_type: Optional[int] = typer.Option(None, "--max-per-type", help="first N scenes per type"),
          executor: str = typer.Option("local", "--executor", help="local | ray | serial"),
          workers: int = typer.Option(1, "--workers", help="executor workers"),
+         schedules: Optional[str] = typer.Option(None, "--schedules",
+                                                 help="comma-separated rows (default: all nine), e.g. never,every_1"),
+         weights: Optional[Path] = typer.Option(None, "--weights",
+                                                help="fast-planner checkpoint stem (default: the committed weights)"),
          threads: int = THREADS_OPT):
     """Fixed-schedule grid: every scene under every_K (K in 1,3,5,10,20,50,100), never, first_then_cache (resumes)."""
-    from .tools.grid import print_summary, run_grid
+    from asscg.core.config import ConfigError
+
+    from .tools.grid import SCHEDULES, print_summary, run_grid
 
     _setup(threads)
-    summary = run_grid(_split_scenes(split, max_per_type), out, executor=executor, workers=workers)
+    rows = tuple(s.strip() for s in schedules.split(",") if s.strip()) if schedules else SCHEDULES
+    unknown = [s for s in rows if s not in SCHEDULES]
+    if unknown or not rows:
+        _fail(f"--schedules: {unknown or schedules!r} not among {', '.join(SCHEDULES)}")
+    if weights is not None and not weights.with_suffix(".json").is_file():
+        _fail(f"--weights {weights}: no checkpoint {weights.with_suffix('.json')} (give the stem, without suffix)")
+    try:
+        summary = run_grid(_split_scenes(split, max_per_type), out, executor=executor, workers=workers,
+                           schedules=rows, adapter_options={"weights": str(weights)} if weights else None)
+    except ConfigError as exc:
+        _fail(str(exc))
     print_summary(summary)
     typer.echo(f"wrote {out / 'grid.parquet'} and {out / 'grid_summary.json'}")
 

@@ -487,3 +487,43 @@ def test_cached_guidance_past_its_horizon_is_the_null_vector(obs):
         ad.plan_fast(o, ad.encode(o), _buffered(answer, later))
     np.testing.assert_array_equal(seen[0], g)
     assert seen[1] is None
+
+
+def test_training_collection_caches_each_scene_and_resumes(tmp_path, monkeypatch):
+    """Each training scene is labelled into its own file: a rerun labels only what is missing, expert-driven rounds
+    are shared across training scales, and another driving planner gets another folder."""
+    from asscg.adapters.nuplan_like.fastslow import training
+
+    monkeypatch.setenv("ASSCG_CACHE", str(tmp_path))
+    labelled: list[str] = []
+
+    def fake_scene(bench, scenario, stride, slow, driver=None, query_every=None):
+        labelled.append(scenario.scene_id)
+        n = 3
+        return {"frame": np.arange(n, dtype=np.int32) * stride, "target": np.full((n, 16, 3), scenario.seed, np.float32),
+                "latent": np.zeros((n, GUIDANCE_DIM), np.float32)}
+
+    monkeypatch.setattr(training, "collect_scene", fake_scene)
+    small = training.FastTrainConfig(max_per_type=1, stride=3, executor="serial")
+    d1 = training.collect(small, 0, None)
+    assert len(labelled) == 14 and len(d1["frame"]) == 42
+    assert sorted(set(d1["episode"].tolist())) == list(range(14))
+    labelled.clear()
+    big = dataclasses.replace(small, max_per_type=2)  # the first scene of each type is already there
+    d2 = training.collect(big, 0, None)
+    assert len(labelled) == 14 and len(d2["frame"]) == 84
+    folder = next((tmp_path / "nuplan_like" / "fastslow_data").rglob("expert_*"))
+    victim = sorted(folder.iterdir())[0]
+    victim.unlink()  # an interrupted round: only the missing scene is labelled again
+    labelled.clear()
+    d3 = training.collect(big, 0, None)
+    assert labelled == [victim.name.replace("__", "/")[: -len(".npz")]]
+    assert all(np.array_equal(d2[k], d3[k]) for k in d2)
+    labelled.clear()  # a fast planner drives: its own folder, keyed by its weights, saved for the workers
+    torch.manual_seed(0)
+    driver = FastSlowAdapter(model=FastPlanner(FastPlannerConfig()).eval(), slow_budget=0)
+    d4 = training.collect(small, 1, driver)
+    assert len(labelled) == 14 and set(d4["episode"].tolist()) == set(range(1000, 1014))
+    assert len(list((tmp_path / "nuplan_like" / "fastslow_data").rglob("fast_*"))) == 1
+    with pytest.raises(ValueError, match="executor must be one of"):
+        training.FastTrainConfig(executor="threads")

@@ -4,6 +4,7 @@ import json
 
 import pytest
 
+from asscg.core.config import ConfigError
 from asscg.adapters.nuplan_like.tools.grid import SCHEDULES, run_grid, summarize
 from asscg.core.data import read_table
 from asscg.core.protocols import Scenario
@@ -51,3 +52,7 @@ def test_grid_runs_and_resumes(tmp_path):
     again = run_grid([sc], tmp_path, **kw)  # resume: nothing left to run
     assert sorted((tmp_path / "parts").glob("part-*.parquet")) == parts
     assert again == summary
+    # another planner into the same folder is refused, naming what differs; nothing already there is touched
+    with pytest.raises(ConfigError, match="adapter_options.*new --out"):
+        run_grid([sc], tmp_path, **{**kw, "adapter_options": {"seed": 1}})
+    assert sorted((tmp_path / "parts").glob("part-*.parquet")) == parts

@@ -33,6 +33,7 @@ import os
 import tempfile
 import time
 from dataclasses import asdict, dataclass, replace
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +42,7 @@ from torch.nn import functional as F
 
 from asscg.core.checkpoint import load_checkpoint, read_checkpoint_meta
 from asscg.core.config import load_config
+from asscg.core.executor import EXECUTORS, Executor, make_executor
 from asscg.core.policies import make_policy
 from asscg.core.protocols import Scenario
 from asscg.core.stepper import EpisodeStepper, run_stepper
@@ -79,6 +81,8 @@ class FastTrainConfig:
         training scene querying every K frames (150 = First-then-Cache), the expert labels the states it reaches,
         and stage (iii) continues for ``epochs_iii // 2`` epochs on all data. Empty = none.
         out: checkpoint stem; seed: torch / sampling seed.
+        executor / workers: where the scenes are labelled (``serial``, ``local`` process pool, ``ray``); each
+        scene is cached on its own, so an interrupted collection resumes.
     """
 
     split: str = "train"
@@ -104,6 +108,12 @@ class FastTrainConfig:
     guided_dagger_every: tuple[int, ...] = ()
     seed: int = 0
     out: str = str(DEFAULT_WEIGHTS)
+    executor: str = "local"
+    workers: int | None = None
+
+    def __post_init__(self):
+        if self.executor not in EXECUTORS:
+            raise ValueError(f"FastTrainConfig.executor must be one of {EXECUTORS}, got {self.executor!r}")
 
 
 # -- data -------------------------------------------------------------------------------------------------------
@@ -216,36 +226,85 @@ def split_scenes(split: str, max_per_type: int | None) -> list[Scenario]:
         return seeds_split(max_per_type, SPLIT_SEED_BASE[split], split=split)
 
 
+@dataclass(frozen=True)
+class SceneJob:
+    """One training scene to label (a picklable executor item).
+
+    Attributes:
+        scenario: the scene; stride: label every stride-th frame [frames]; slow_budget: the labels' slow planner.
+        driver: checkpoint stem of the fast planner that drives, or None for the expert.
+        query_every: with a driver, its slow-query stride [frames] (None: unguided).
+        path: the scene's ``.npz`` (written atomically; a job whose file exists is skipped).
+    """
+
+    scenario: Scenario
+    stride: int
+    slow_budget: int
+    driver: str | None
+    query_every: int | None
+    path: str
+
+
+@lru_cache(maxsize=2)
+def _driver(stem: str, slow_budget: int) -> FastSlowAdapter:
+    return FastSlowAdapter(weights=stem, slow_budget=slow_budget)
+
+
+def collect_job(job: SceneJob) -> str:
+    """Label one scene into ``job.path`` unless it is there (the unit of resume)."""
+    path = Path(job.path)
+    if not path.is_file():
+        driver = _driver(job.driver, job.slow_budget) if job.driver else None
+        data = collect_scene(NuplanLikeBenchmark(), job.scenario, job.stride, DeliberativePlanner(budget=job.slow_budget),
+                             driver, job.query_every)
+        _save_npz(path, data)
+    return job.path
+
+
+def _scene_file(scene_id: str) -> str:
+    return scene_id.replace("/", "__") + ".npz"
+
+
 def collect(cfg: FastTrainConfig, round_idx: int, driver: FastSlowAdapter | None,
-            query_every: int | None = None) -> dict[str, np.ndarray]:
-    """One round over the training scenes (cached on disk per generator version and settings)."""
-    bench = NuplanLikeBenchmark(max_per_type=cfg.max_per_type)
+            query_every: int | None = None, executor: Executor | None = None) -> dict[str, np.ndarray]:
+    """One round over the training scenes: one cached file per scene, so an interrupted round resumes and rounds
+    driven by the expert are shared by every training scale and seed (the expert's episode does not depend on
+    them). The folder is keyed by what changes a scene's labels: stride, slow budget, label target, the driving
+    planner's weights and its query stride."""
     scenes = split_scenes(cfg.split, cfg.max_per_type)
-    slow = DeliberativePlanner(budget=cfg.slow_budget)
-    key = json.dumps({"split": cfg.split, "n": cfg.max_per_type, "stride": cfg.stride, "budget": cfg.slow_budget,
-                      "round": round_idx, "seed": cfg.seed, "target": "route_frame_v1", "scenes": [s.scene_id for s in scenes],
-                      **({"query_every": query_every} if query_every else {})}, sort_keys=True)
-    # an unguided driver never uses its guidance path, so those weights do not key its data
-    driver_tag = "" if driver is None else hashlib.sha256(
-        b"".join(p.detach().numpy().tobytes() for n, p in driver.model.named_parameters()
-                 if query_every or not n.startswith("guided_"))).hexdigest()[:10]
-    tag = f"r{round_idx}_{hashlib.sha256(key.encode()).hexdigest()[:12]}{'_' + driver_tag if driver_tag else ''}"
-    path = _dataset_path(tag)
-    if path.is_file():
-        with np.load(path, allow_pickle=False) as z:
-            log.info("fast_train: round %d data from %s", round_idx, path)
-            return {k: z[k] for k in z.files}
-    parts = []
+    key = {"stride": cfg.stride, "budget": cfg.slow_budget, "target": "route_frame_v1",
+           **({"query_every": query_every} if query_every else {})}
+    stem = None
+    if driver is not None:
+        # an unguided driver never uses its guidance path, so those weights do not key its data
+        key["driver"] = hashlib.sha256(b"".join(p.detach().numpy().tobytes() for n, p in driver.model.named_parameters()
+                                                if query_every or not n.startswith("guided_"))).hexdigest()[:10]
+        stem = _dataset_path(f"drivers/{key['driver']}_{'g' if query_every else 'u'}").with_suffix("")
+        if not stem.with_suffix(".json").is_file():
+            save_fast_planner(stem, driver.model, {"driver_of": key})
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
+    folder = _dataset_path(f"scenes/{'expert' if driver is None else 'fast'}_{digest}").with_suffix("")
+    jobs = [SceneJob(sc, cfg.stride, cfg.slow_budget, None if stem is None else str(stem), query_every,
+                     str(folder / _scene_file(sc.scene_id))) for sc in scenes]
+    todo = [j for j in jobs if not Path(j.path).is_file()]
     t0 = time.time()
-    for i, sc in enumerate(scenes):
-        d = collect_scene(bench, sc, cfg.stride, slow, driver, query_every)
+    if todo:
+        own = executor is None
+        executor = executor or make_executor(cfg.executor, cfg.workers)
+        try:
+            executor.map(collect_job, todo, desc=f"fast_train round {round_idx}")
+        finally:
+            if own:
+                executor.close()
+    log.info("fast_train: round %d: %d scenes (%d labelled now in %.0f s) in %s", round_idx, len(jobs), len(todo),
+             time.time() - t0, folder)
+    parts = []
+    for i, job in enumerate(jobs):
+        with np.load(job.path, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
         d["episode"] = np.full(len(d["frame"]), i + 1000 * round_idx, np.int32)
         parts.append(d)
-        log.info("fast_train: round %d scene %d/%d %s (%.0f s)", round_idx, i + 1, len(scenes), sc.scene_id,
-                 time.time() - t0)
-    data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    _save_npz(path, data)
-    return data
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
 # -- training ---------------------------------------------------------------------------------------------------

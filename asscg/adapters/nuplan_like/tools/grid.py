@@ -9,6 +9,7 @@ through the core's parallel executor, and writes
 * ``DIR/grid.parquet``: all rows -- ``scene_id, scenario_type, seed, split, schedule, score, failed, reason,
   n_queries, query_rate, frame_ms, slow_ms, fast_ms`` and one ``c_<component>`` column per metric component
   (NaN where absent);
+* ``DIR/grid_config.json``: the planner and settings that made the parts (a resume with others is refused);
 * ``DIR/grid_summary.json``: ``{"overall": {schedule: mean score}, "per_type": {type: {"best_schedule",
   "best_score", "scores": {schedule: mean}, "tied": [...]}}, ...}``. Ties go to the cheaper schedule (fewer
   queries), and ``tied`` lists every schedule within 1e-6 of the best.
@@ -25,6 +26,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from asscg.core.config import ConfigError
 from asscg.core.data import read_table, write_table
 from asscg.core.executor import make_executor
 from asscg.core.io import atomic_write_json
@@ -85,11 +87,38 @@ def summarize(rows: Sequence[dict[str, Any]], schedules: Sequence[str] = SCHEDUL
                                                                       if v["best_schedule"] == "never"]}
 
 
+def _check_record(out: Path, record: dict[str, Any]) -> None:
+    """``DIR/grid_config.json`` names what made the parts; a rerun with other settings is refused, so a reused
+    folder never mixes the episodes of two planners."""
+    path = out / "grid_config.json"
+    if path.is_file():
+        old = json.loads(path.read_text())
+        differ = sorted(k for k in set(old) | set(record) if old.get(k) != record.get(k))
+        if differ:
+            raise ConfigError(f"{out}: its grid was run with other settings ({', '.join(differ)}: "
+                              f"{ {k: old.get(k) for k in differ} } here, { {k: record.get(k) for k in differ} } "
+                              f"asked); give a new --out")
+    elif any(out.glob("parts/part-*.parquet")):
+        raise ConfigError(f"{out}: holds grid parts without a record of their settings; give a new --out")
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(path, record)
+
+
 def run_grid(scenes: Sequence[Scenario], out: str | Path, *, schedules: Sequence[str] = SCHEDULES,
              executor: str = "local", workers: int | None = 1, chunk: int = 18, suite_options: dict | None = None,
-             adapter: str | None = None, runtime: dict | None = None) -> dict[str, Any]:
-    """Run (or resume) the grid over ``scenes``; returns the summary (also written to ``out``)."""
+             adapter: str | None = None, runtime: dict | None = None,
+             adapter_options: dict | None = None) -> dict[str, Any]:
+    """Run (or resume) the grid over ``scenes``; returns the summary (also written to ``out``).
+
+    ``adapter`` / ``adapter_options`` pick the planner (default: the suite's fast-slow adapter with the committed
+    weights; e.g. ``{"weights": STEM}`` for other weights). The settings are recorded in ``DIR/grid_config.json``
+    and a resume with other settings is refused."""
     out = Path(out)
+    _check_record(out, {"suite_options": dict(suite_options or {}), "adapter": adapter,
+                        "adapter_options": {k: str(v) if isinstance(v, Path) else v
+                                            for k, v in (adapter_options or {}).items()},
+                        "runtime": dict(runtime or {})})
     parts = out / "parts"
     parts.mkdir(parents=True, exist_ok=True)
     done = {(r["scene_id"], r["schedule"]) for r in _read_parts(parts)}
@@ -99,7 +128,7 @@ def run_grid(scenes: Sequence[Scenario], out: str | Path, *, schedules: Sequence
     try:
         for i in range(0, len(todo), chunk):
             batch = todo[i:i + chunk]
-            ref = SuiteRef("nuplan_like", dict(suite_options or {}), adapter)
+            ref = SuiteRef("nuplan_like", dict(suite_options or {}), adapter, dict(adapter_options or {}))
             tasks = [EpisodeTask(ref, PolicySpec("fixed", s), sc, 0, 0, dict(runtime or {})) for sc, s in batch]
             eps = ex.map(run_task, tasks, desc=f"grid {i}/{len(todo)}")
             write_table(parts / f"part-{n_part:05d}.parquet", [_row(ep, sc, s) for ep, (sc, s) in zip(eps, batch)])
