@@ -2,7 +2,8 @@
 
 Runs the synthetic quick demo with the pre-v2 semantics restored in-process: DROP on an empty buffer is forced
 to QUERY, and ``never`` queries at frame 0. Every row must then equal the pre-v2 code's results exactly
-(bench/results/contract_v2_synthetic_quick.json: 18 of 18 rows identical). Serial executor, so the patch
+(bench/results/contract_v2_synthetic_quick.json: 18 of 18 rows identical at commit 5fbb524; the per-scene random
+streams that came after move the random and learned rows, so later commits no longer match). Serial executor, so the patch
 reaches every episode. About 10 minutes on one core.
 
     .venv/bin/python bench/contract_v2_semantics.py --out runs/v2_old_item8
