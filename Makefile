@@ -9,11 +9,15 @@ OUT ?= runs/demo
 
 .PHONY: venv demo test test-all bench clean
 
+# editable_mode=compat puts the checkout on sys.path: a regular package then wins over any unrelated asscg/ folder
+# in the working directory (with the default finder, worker processes started there imported that folder).
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q $(TORCH_SPEC) || $(PY) -m pip install -q torch torchvision
-	$(PY) -m pip install -q -e ".[dev,ray]"
+	@echo "installing $(TORCH_SPEC): the pinned torch is the CUDA build (about 5.5 GB unpacked, 2-3 min from a local wheel)"
+	$(PY) -m pip install --progress-bar on $(TORCH_SPEC) || $(PY) -m pip install torch torchvision
+	@echo "installing asscg and its dependencies (timm, highway-env, ray, ...)"
+	$(PY) -m pip install -q -e ".[dev,ray]" --config-settings editable_mode=compat
 	touch $@
 
 venv: $(VENV)/.installed

@@ -173,3 +173,20 @@ def test_force_recomputes_a_changed_stage(tmp_path):
 
     policies = {e.policy for e in read_episodes(out / "logs" / "schedules")}
     assert policies == {"every_1", "every_3", "never"}
+
+
+def test_cli_runs_from_any_directory_with_worker_processes(tmp_path):
+    """From a folder that holds an unrelated ``asscg/`` directory (e.g. the parent of a clone), the installed
+    command finds its plug-ins and its worker processes import the package, not that directory."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    (tmp_path / "asscg").mkdir()
+    exe = Path(sys.executable).parent / "asscg"
+    proc = subprocess.run([str(exe), "eval", "--benchmark", "synthetic", "--policy", "every_5", "--learned", "",
+                           "--out", "out", "benchmark.options.n_test=2", "benchmark.options.n_frames=20",
+                           "executor=local", "workers=1"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = json.loads((tmp_path / "out" / "results.json").read_text())["rows"]
+    assert [r["policy"] for r in rows] == ["every_5"] and rows[0]["query_rate"] == pytest.approx(0.2)
