@@ -38,16 +38,27 @@ def _dataclass_type(tp: Any) -> type | None:
     return None
 
 
-def _check_keys(cls: type, data: Mapping[str, Any], path: str) -> None:
+def _is_sequence_type(tp: Any) -> bool:
+    """``tuple[...]`` / ``list[...]``, also inside ``X | None``."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        return any(_is_sequence_type(a) for a in typing.get_args(tp) if a is not type(None))
+    return tp in (tuple, list) or origin in (tuple, list)
+
+
+def _check_keys(cls: type, data: Mapping[str, Any], path: str, source: str = "config") -> None:
     hints = typing.get_type_hints(cls)
     names = [f.name for f in dataclasses.fields(cls) if f.init]
     for key, value in data.items():
         where = f"{path}.{key}" if path else key
         if key not in names:
             raise ConfigError(f"unknown config key {where!r}; valid keys{' of ' + path if path else ''}: {', '.join(names)}")
+        if _is_sequence_type(hints[key]) and value is not None and not isinstance(value, (list, tuple)):
+            # a bare scalar would be split into characters by the tuple cast
+            raise ConfigError(f"{source}: field {where!r} expects a list, e.g. {where}=[0,1,2], got {value!r}")
         sub = _dataclass_type(hints[key])
         if sub is not None and isinstance(value, Mapping):
-            _check_keys(sub, value, where)
+            _check_keys(sub, value, where, source)
 
 
 def from_dict(cls: type[C], data: Mapping[str, Any] | None, *, source: str = "config", prefix: str = "") -> C:
@@ -56,7 +67,7 @@ def from_dict(cls: type[C], data: Mapping[str, Any] | None, *, source: str = "co
     data = dict(data or {})
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: {prefix or 'config'} must be a mapping, got {data!r}")
-    _check_keys(cls, data, prefix)
+    _check_keys(cls, data, prefix, source)
     try:
         return dacite.from_dict(cls, data, config=dacite.Config(strict=True, cast=[tuple], type_hooks={float: _int_to_float}))
     except dacite.WrongTypeError as exc:

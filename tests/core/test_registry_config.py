@@ -56,6 +56,9 @@ def test_strict_loading_and_overrides():
         from_dict(Outer, {"inner": {"y": 1}})
     with pytest.raises(ConfigError, match=r"'inner.n' expects int"):
         from_dict(Outer, {"inner": {"n": "many"}})
+    # a bare scalar for a list field is named, not split into characters (tags=abc used to read ('a', 'b', 'c'))
+    with pytest.raises(ConfigError, match=r"field 'tags' expects a list, e\.g\. tags=\[0,1,2\], got 'abc'"):
+        from_dict(Outer, {"tags": "abc"})
     assert parse_overrides(["inner.x=1e-3", "tags=[3]", "name=b"]) == {"inner": {"x": 0.001}, "tags": [3], "name": "b"}
     with pytest.raises(ConfigError, match="key=value"):
         parse_overrides(["oops"])
