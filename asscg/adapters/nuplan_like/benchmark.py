@@ -19,13 +19,13 @@ from __future__ import annotations
 
 import copy
 import os
-import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from asscg.core.io import atomic_write_npz
 from asscg.core.protocols import Scenario, ScoreBreakdown, ShapingTerms, StepOutcome
 
 from . import episode_file
@@ -132,21 +132,13 @@ class NuplanLikeBenchmark:
                                 int(z["red_light_violations"]))
 
     def _save(self, rec: ExpertRecord) -> None:
-        path = self.expert_path(rec.scenario_type, rec.seed)
-        path.parent.mkdir(parents=True, exist_ok=True)
         e = rec.ego
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".tmp.npz")
-        os.close(fd)
-        try:
-            np.savez(tmp, generator_version=np.array(suite.GENERATOR_VERSION), attempt=rec.attempt,
-                     rejected=rec.rejected, exhausted=rec.exhausted, red_light_violations=rec.red_light_violations,
-                     time_s=e.time_s, rear_axle_xy=e.rear_axle_xy, center_xy=e.center_xy, heading=e.heading,
-                     velocity_xy=e.velocity_xy, acceleration_xy=e.acceleration_xy, yaw_rate=e.yaw_rate,
-                     length=e.length, width=e.width, rear_axle_to_center=e.rear_axle_to_center)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.remove(tmp)
+        atomic_write_npz(self.expert_path(rec.scenario_type, rec.seed), dict(
+            generator_version=np.array(suite.GENERATOR_VERSION), attempt=rec.attempt, rejected=rec.rejected,
+            exhausted=rec.exhausted, red_light_violations=rec.red_light_violations, time_s=e.time_s,
+            rear_axle_xy=e.rear_axle_xy, center_xy=e.center_xy, heading=e.heading, velocity_xy=e.velocity_xy,
+            acceleration_xy=e.acceleration_xy, yaw_rate=e.yaw_rate, length=e.length, width=e.width,
+            rear_axle_to_center=e.rear_axle_to_center))
 
     # -- episode -------------------------------------------------------------------------------------------------------
     def reset(self, scenario: Scenario, seed: int = 0) -> Observation:

@@ -29,8 +29,6 @@ import copy
 import hashlib
 import json
 import logging
-import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, replace
 from functools import lru_cache
@@ -43,6 +41,7 @@ from torch.nn import functional as F
 from asscg.core.checkpoint import load_checkpoint, read_checkpoint_meta
 from asscg.core.config import load_config
 from asscg.core.executor import EXECUTORS, Executor, make_executor
+from asscg.core.io import atomic_write_npz
 from asscg.core.policies import make_policy
 from asscg.core.protocols import Scenario
 from asscg.core.stepper import EpisodeStepper, run_stepper
@@ -201,18 +200,6 @@ def _dataset_path(tag: str) -> Path:
     return cache_root() / "nuplan_like" / "fastslow_data" / GENERATOR_VERSION / f"{tag}.npz"
 
 
-def _save_npz(path: Path, arrays: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".tmp.npz")
-    os.close(fd)
-    try:
-        np.savez(tmp, **arrays)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
 def split_scenes(split: str, max_per_type: int | None) -> list[Scenario]:
     """The scenes of a split from its manifest; ``train`` / ``val`` fall back to the same seeds generated from the
     split's seed base while a manifest is being rebuilt for a new generator version (it lists exactly those)."""
@@ -257,7 +244,7 @@ def collect_job(job: SceneJob) -> str:
         driver = _driver(job.driver, job.slow_budget) if job.driver else None
         data = collect_scene(NuplanLikeBenchmark(), job.scenario, job.stride, DeliberativePlanner(budget=job.slow_budget),
                              driver, job.query_every)
-        _save_npz(path, data)
+        atomic_write_npz(path, data)
     return job.path
 
 
