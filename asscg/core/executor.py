@@ -14,7 +14,10 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import pickle
+import select
 import sys
+import threading
+import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -71,9 +74,30 @@ class Executor(Protocol):
 # -------------------------------------------------------------------------------------------------- job wrapper
 
 
-def _init_worker() -> None:
+def _watch_parent(pid: int) -> None:
+    """End this worker as soon as process ``pid`` (the command that owns the pool) is gone, so a SIGKILLed command
+    leaves no workers running. The fork server cannot do it: every worker holds its liveness pipe open, so it
+    outlives the command as long as they do (and the kernel's parent-death signal names the fork server)."""
+    try:
+        fd = os.pidfd_open(pid)  # Linux >= 5.3: readable once the process exits
+        select.select([fd], [], [])
+    except (AttributeError, OSError):
+        while True:  # elsewhere: poll
+            time.sleep(1.0)
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                break
+            except PermissionError:
+                pass
+    os._exit(1)
+
+
+def _init_worker(owner: int | None = None) -> None:
     import torch
 
+    if owner is not None:
+        threading.Thread(target=_watch_parent, args=(owner,), daemon=True, name="asscg-owner-watch").start()
     torch.set_num_threads(1)
 
 
@@ -159,7 +183,8 @@ class LocalExecutor(_Closable):
             if self.start_method == "forkserver":
                 # Takes effect only before the (process-wide) server starts; "__main__" keeps script-defined fns.
                 ctx.set_forkserver_preload(["__main__", "torch", "numpy", getattr(fn, "__module__", "") or "torch"])
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker)
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker,
+                                             initargs=(os.getpid(),))
         return self._pool
 
     def map(self, fn, items, *, desc: str = "") -> list:

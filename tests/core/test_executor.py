@@ -95,3 +95,51 @@ def test_ray_identical_to_serial():
         assert set(ex.map(torch_threads, range(2))) == {1}
         with pytest.raises(WorkerError, match=r"item 3 failed:[\s\S]*ValueError: bad item 3"):
             ex.map(failing_job, [0, 1, 2, 3])
+
+
+def test_local_workers_die_with_a_killed_parent(tmp_path):
+    """SIGKILL of the command (no clean-up runs) still ends its worker processes within seconds."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import textwrap
+    import time
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("parent-death signal is Linux-only")
+    pid_file = tmp_path / "worker.pid"
+    script = tmp_path / "parent.py"
+    script.write_text(textwrap.dedent(f"""
+        import os, time
+        from asscg.core.executor import LocalExecutor
+
+        def job(_):
+            open({str(pid_file)!r} + ".tmp", "w").write(str(os.getpid()))
+            os.replace({str(pid_file)!r} + ".tmp", {str(pid_file)!r})
+            time.sleep(120)
+
+        if __name__ == "__main__":
+            LocalExecutor(1).map(job, [0])
+    """))
+    parent = subprocess.Popen([sys.executable, str(script)], cwd=tmp_path)
+    try:
+        deadline = time.time() + 120
+        while not pid_file.exists():
+            assert time.time() < deadline and parent.poll() is None, "the worker never started"
+            time.sleep(0.2)
+        worker = int(pid_file.read_text())
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+        deadline = time.time() + 20
+        while time.time() < deadline:
+            try:
+                os.kill(worker, 0)
+            except ProcessLookupError:
+                return
+            time.sleep(0.2)
+        os.kill(worker, signal.SIGKILL)
+        pytest.fail("the worker outlived its killed parent by 20 s")
+    finally:
+        if parent.poll() is None:
+            parent.kill()
