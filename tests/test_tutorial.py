@@ -55,6 +55,10 @@ def test_tutorial_runs_word_for_word(tmp_path, monkeypatch, capsys):
     gate = {r["policy"] for r in json.loads((tmp_path / "runs/tutorial_gate/results.json").read_text())["rows"]}
     assert {"sft", "sft_grpo", "every_5"} <= gate
     assert "max_age: 10" in (tmp_path / "runs/tutorial_gate/config.yaml").read_text()
+    # the trigger rows read signals this adapter does not offer: left out of the table, with the reason recorded
+    meta = json.loads((tmp_path / "runs/tutorial_gate/results.json").read_text())["meta"]
+    assert set(meta["skipped_rows"]) == {"difficulty", "uncertainty"} and not {"difficulty", "uncertainty"} & gate
+    assert "stale_aware does not offer" in meta["skipped_rows"]["difficulty"]
 
 
 def test_tutorial_bad_option_is_one_line(tmp_path, monkeypatch, capsys):

@@ -25,8 +25,9 @@ import torch
 
 from .config import save_resolved, to_dict
 from .data import RolloutWriter, completed_episode_ids, read_episodes
-from .executor import Executor, make_executor
+from .executor import Executor, WorkerError, make_executor
 from .gate import GateConfig, GateNetwork
+from .policies import MissingSignal
 from .protocols import Scenario
 from .records import EpisodeArrays, EpisodeRecord
 from .report import aggregate, write_results
@@ -429,6 +430,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
     if primary is not None:
         matched_ratio = [primary["action_ratio"][n] for n in run.action_names]
     schedule_eps: list[EpisodeRecord] = []
+    skipped: dict[str, str] = {}
     for name in policies:
         if name == ORACLE:
             continue
@@ -438,7 +440,15 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         spec = _policy_spec(run, name, matched_ratio)
         n_seeds = e.random_seeds if name.startswith("random") else 1
         tasks = [run.task(spec, sc, seed=k, rollout=k, save=name) for k in range(n_seeds) for sc in scenes]
-        eps = run.run(tasks, f"eval {name}")
+        try:
+            eps = run.run(tasks, f"eval {name}")
+        except WorkerError as exc:
+            if not isinstance(exc.__cause__, MissingSignal):
+                raise
+            # a trigger row this adapter cannot drive: left out of the table, named here and in the results' meta
+            log.warning("eval: row %r skipped: %s", name, exc.__cause__)
+            skipped[name] = str(exc.__cause__)
+            continue
         for ep in eps:
             ep.meta["train_seed"] = ep.seed
         if spec.kind == "fixed" and not name.startswith("random"):
@@ -454,7 +464,8 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
     rows.sort(key=lambda r: order.get(r["policy"], len(order)))
     results = {"benchmark": run.cfg.benchmark.name, "split": split, "rows": rows}
     write_results(run.out / out_name, run.cfg.benchmark.name, split, rows,
-                  {"n_scenes": len(scenes), "train_seeds": list(run.cfg.train.seeds), "space": run.space.name})
+                  {"n_scenes": len(scenes), "train_seeds": list(run.cfg.train.seeds), "space": run.space.name,
+                   **({"skipped_rows": skipped} if skipped else {})})
     return results
 
 

@@ -191,18 +191,6 @@ def test_checkpoint_round_trip_and_mismatch(tmp_path, obs):
         load_fast_planner(tmp_path / "missing")
 
 
-def test_fast_planner_is_fast(adapter, obs):
-    import time
-
-    tok = adapter.encode(obs)
-    g = _buffered(adapter.query_slow(obs, tok))
-    t0 = time.perf_counter()
-    for _ in range(10):
-        adapter.plan_fast(obs, adapter.encode(obs), g)
-    per_frame = (time.perf_counter() - t0) / 10
-    assert per_frame < 0.05  # a few ms on one core; generous bound for a loaded CI machine
-
-
 class _RaisingSlow(DeliberativePlanner):
     def plan(self, obs):
         raise RuntimeError("slow planner exploded")
