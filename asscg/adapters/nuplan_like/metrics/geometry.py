@@ -30,10 +30,15 @@ def oriented_boxes_overlap(center_a, heading_a, length_a, width_a, center_b, hea
     exceeds the sum of the projected half extents, |d . n| > r_a(n) + r_b(n).
     """
     d = np.asarray(center_b, float) - np.asarray(center_a, float)
-    dx, dy = d[..., 0], d[..., 1]
     ca, sa, cb, sb = np.cos(heading_a), np.sin(heading_a), np.cos(heading_b), np.sin(heading_b)
     la, wa = np.asarray(length_a, float) / 2, np.asarray(width_a, float) / 2
     lb, wb = np.asarray(length_b, float) / 2, np.asarray(width_b, float) / 2
+    return overlap_from_parts(d[..., 0], d[..., 1], ca, sa, la, wa, cb, sb, lb, wb)
+
+
+def overlap_from_parts(dx, dy, ca, sa, la, wa, cb, sb, lb, wb) -> np.ndarray:
+    """:func:`oriented_boxes_overlap` from its parts: centre offsets b - a (``dx``, ``dy``), the cosines and sines
+    of the headings and the half lengths / widths (all broadcast), for callers that reuse some of them."""
     cos_ab = np.abs(ca * cb + sa * sb)  # |u_a . u_b| = |v_a . v_b|
     sin_ab = np.abs(ca * sb - sa * cb)  # |u_a . v_b| = |v_a . u_b|
     apart = np.abs(dx * ca + dy * sa) > la + lb * cos_ab + wb * sin_ab  # axis u_a

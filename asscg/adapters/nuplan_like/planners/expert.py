@@ -13,9 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..metrics.geometry import oriented_boxes_overlap
-from ..world.geometry import TIMES, IDMConfig, Path, idm_rollout_arrays, route_path, to_trajectory
-from ..world.observation import project
+from ..metrics.geometry import overlap_from_parts
+from ..world.geometry import TIMES, IDMConfig, Path, idm_rollout_arrays, route_offset, route_path, to_trajectory
 
 DT2 = 0.2
 TIMES2 = np.round(np.arange(0, 41) * DT2, 6)  # internal grid: 0 .. 8 s at 0.2 s
@@ -33,6 +32,9 @@ class ExpertPlanner:
         self.anticipation_k = int(round(anticipation_s / 0.1))
         self.offsets = tuple(offsets)
         self._last = None
+        self._near_cache = None  # the agents _score checks, per (ego, agents, forecasts): see _near_agents
+        self._lane_cache = None  # the drivable-area lookup, per (lane_pts, lane_hw): see _lane_index
+        self._score_memo = None  # the frame's proposal scores: see _memo
 
     def reset(self, scenario=None) -> None:
         self._last = None
@@ -83,9 +85,7 @@ class ExpertPlanner:
         any_cross = bool((inside & crossing).any())
         # anticipation: a crossing agent sits at its conflict point from now until it has passed
         w = max(1, int(round(self.anticipation_k * 0.1 / DT2)))
-        out = np.full_like(ls, np.inf)
-        for j in range(k):
-            out[:, j] = ls[:, j:j + w + 1].min(axis=1)
+        out = _window_min(ls, w)
         cross_agent = (inside & crossing).any(axis=1, keepdims=True)
         ls_c = np.where(cross_agent, out, ls)
         lv_c = np.where(cross_agent, 0.0, lv)
@@ -119,55 +119,55 @@ class ExpertPlanner:
 
     # -- scoring --------------------------------------------------------------------------------------------------
     def _score(self, ego, path, s, v, ag, fxy, fheading, speed, lane_pts, lane_hw, progress_ref):
+        """(collision x drivable multiplier, TTC, speed-limit compliance, comfort, progress) of one proposal.
+
+        The agents near the ego and their box parts are prepared once per frame (:meth:`_near_agents`), agents
+        that cannot touch the ego box at any step are left out of the overlap tests (:func:`_may_touch`), and the
+        drivable-area check looks only at lane points within reach of a corner (:meth:`_lane_index`): the same
+        decisions as testing every agent and every lane point (``tests/adapters/nuplan_like/test_geometry_exact.py``
+        keeps that version). It reads ``s`` and ``v`` up to ``K_SCORE`` only: proposals that agree there (speed
+        factors held back by the same leader, say) share one evaluation (:meth:`_memo`)."""
+        k = K_SCORE
+        memo = self._memo(ego, ag, fxy, fheading, speed, lane_pts, lane_hw)
+        key = (id(path), s.dtype.str, s[:k].tobytes(), v.dtype.str, v[:k].tobytes())
+        hit = memo.get(key)
+        if hit is not None and hit[0] is path:
+            return hit[1]
+        out = self._score_once(ego, path, s, v, ag, fxy, fheading, speed, lane_pts, lane_hw)
+        memo[key] = (path, out)
+        return out
+
+    def _memo(self, *context) -> dict:
+        """The scores of the proposals of one frame (the last context: ego, agents, forecasts, lanes)."""
+        cached = self._score_memo
+        if cached is not None and len(cached[0]) == len(context) and all(a is b for a, b in zip(cached[0], context)):
+            return cached[1]
+        self._score_memo = (context, {})
+        return self._score_memo[1]
+
+    def _score_once(self, ego, path, s, v, ag, fxy, fheading, speed, lane_pts, lane_hw):
         k = K_SCORE
         rear, h = path.at(s[:k])
-        d = np.stack([np.cos(h), np.sin(h)], -1)
+        ca, sa = np.cos(h), np.sin(h)
+        d = np.stack([ca, sa], -1)
         ctr = rear + ego.rear_axle_to_center * d
         coll = 1.0
         ttc = 1.0
         if ag.n:
-            rel0 = ag.xy - ego.rear_xy[None]
-            near = np.linalg.norm(rel0, axis=1) < 20.0 + 6.0 * max(ego.speed, 1.0)
-            if near.any():
-                ax, ah = fxy[near, :k], fheading[near, :k]
-                al, aw, asp = ag.length[near], ag.width[near], speed[near]
-                over = oriented_boxes_overlap(ctr[None], h[None], ego.length, ego.width, ax, ah, al[:, None],
-                                              aw[:, None])  # [M, k]
-                if over.any():
-                    mi, ki = np.nonzero(over)
-                    for m_, k_ in zip(mi, ki):
-                        rel = ax[m_, k_] - rear[k_]
-                        ang = abs((np.arctan2(rel[1], rel[0]) - h[k_] + np.pi) % (2 * np.pi) - np.pi)
-                        if v[k_] <= 0.05 or ang > np.radians(150):
-                            continue  # stopped ego / hit from behind: not at fault
-                        coll = 0.0
-                        break
-                if coll > 0:
-                    vel = np.stack([np.cos(ah), np.sin(ah)], -1) * asp[:, None, None]
-                    for tau in (0.3, 0.6, 0.9):
-                        ks = np.arange(0, k)
-                        ec = ctr[ks] + (v[ks] * tau)[:, None] * d[ks]
-                        ac = ax[:, ks] + vel[:, ks] * tau
-                        ov = oriented_boxes_overlap(ec[None], h[ks][None], ego.length, ego.width, ac, ah[:, ks],
-                                                    al[:, None], aw[:, None])
-                        rel = ax[:, ks] - rear[ks][None]
-                        ang = np.abs((np.arctan2(rel[..., 1], rel[..., 0]) - h[ks][None] + np.pi) % (2 * np.pi)
-                                     - np.pi)
-                        moving = (v[ks] > 0.05)[None]
-                        if np.any(ov & (ang < np.radians(100)) & moving):
-                            ttc = 0.0
-                            break
+            near = self._near_agents(ego, ag, fxy, fheading, speed)
+            if near is not None:
+                coll, ttc = _collision_and_ttc(near, ego, rear, h, ca, sa, d, ctr, v[:k])
         # drivable area: corners within the lanes (+0.3 m)
         ks = np.arange(0, k, 4)
-        n_ = np.stack([-d[ks, 1], d[ks, 0]], -1)
+        d_k = d[ks]
+        n_ = np.stack([-d_k[:, 1], d_k[:, 0]], -1)
         hl, hw = 0.5 * ego.length, 0.5 * ego.width
-        corners = np.concatenate([ctr[ks] + hl * d[ks] + hw * n_, ctr[ks] + hl * d[ks] - hw * n_,
-                                  ctr[ks] - hl * d[ks] + hw * n_, ctr[ks] - hl * d[ks] - hw * n_])
+        c_k, long_, lat_ = ctr[ks], hl * d_k, hw * n_
+        front, back = c_k + long_, c_k - long_
+        corners = np.concatenate([front + lat_, front - lat_, back + lat_, back - lat_])
         dac = 1.0
-        if lane_pts is not None:
-            dist = np.sqrt(((corners[:, None, :] - lane_pts[None]) ** 2).sum(-1)) - lane_hw[None]
-            if np.any(dist.min(axis=1) > 0.3 + 0.15):
-                dac = 0.0
+        if lane_pts is not None and self._lane_index(lane_pts, lane_hw).off_lanes(corners, 0.3 + 0.15):
+            dac = 0.0
         # comfort and speed limit
         acc = np.diff(v[:k]) / DT2
         lat = v[:k] ** 2 * np.abs(np.interp(s[:k], path.s, path.curvature))
@@ -178,12 +178,34 @@ class ExpertPlanner:
         prog = float(s[k - 1])
         return coll * dac, ttc, slc, comf, prog
 
+    def _near_agents(self, ego, ag, fxy, fheading, speed):
+        """The agents near the ego that :meth:`_score` checks (``None`` if none), with their box parts; computed
+        once per (ego, agents, forecasts) -- the proposals of a frame share them."""
+        key = (ego, ag, fxy, fheading, speed)
+        cached = self._near_cache
+        if cached is not None and all(a is b for a, b in zip(cached[0], key)):
+            return cached[1]
+        rel0 = ag.xy - ego.rear_xy[None]
+        near = np.linalg.norm(rel0, axis=1) < 20.0 + 6.0 * max(ego.speed, 1.0)
+        out = _NearAgents(fxy[near, :K_SCORE], fheading[near, :K_SCORE], ag.length[near], ag.width[near],
+                          speed[near]) if near.any() else None
+        self._near_cache = (key, out)
+        return out
+
+    def _lane_index(self, lane_pts, lane_hw):
+        cached = self._lane_cache
+        if cached is not None and cached[0] is lane_pts and cached[1] is lane_hw:
+            return cached[2]
+        out = _LaneIndex(lane_pts, lane_hw)
+        self._lane_cache = (lane_pts, lane_hw, out)
+        return out
+
     def plan(self, priv):
         obs = priv.observation
         ego = obs.ego
         ag = obs.agents
         fxy, fheading, speed = self._forecast(priv)
-        _, e0, _ = project(obs.route_xy, obs.route_s, ego.rear_xy)
+        e0 = route_offset(obs)
         # lanes near the ego for the drivable-area check
         pts, hw = [], []
         for lane in obs.lanes:
@@ -237,3 +259,136 @@ def _phase(c: float, green_s: float, yellow_s: float) -> str:
     if c < green_s + yellow_s:
         return "yellow"
     return "red"
+
+
+TTC_TAUS = np.array([0.3, 0.6, 0.9])  # [s] the TTC projections
+
+
+class _NearAgents:
+    """The near agents' first ``K_SCORE`` forecast steps and the parts of their boxes the overlap tests use
+    (exactly the values :func:`~asscg.adapters.nuplan_like.metrics.geometry.oriented_boxes_overlap` computes),
+    with their centres moved on by each TTC projection."""
+
+    def __init__(self, ax, ah, al, aw, asp):
+        self.ax, self.ah = ax, ah
+        self.cb, self.sb = np.cos(ah), np.sin(ah)
+        self.lb, self.wb = np.asarray(al[:, None], float) / 2, np.asarray(aw[:, None], float) / 2
+        vel = np.stack([self.cb, self.sb], -1) * asp[:, None, None]
+        self.ahead = ax[None] + vel[None] * TTC_TAUS[:, None, None, None]  # [3, M, K, 2]
+        # agents whose box parts are all finite may be left out of a test when far (see _may_touch)
+        self.finite = (np.isfinite(self.cb).all(1) & np.isfinite(self.sb).all(1) & np.isfinite(self.lb[:, 0])
+                       & np.isfinite(self.wb[:, 0]))
+        self.radius = np.sqrt(self.lb[:, 0] ** 2 + self.wb[:, 0] ** 2)  # half diagonals
+
+
+def _collision_and_ttc(near: _NearAgents, ego, rear, h, ca, sa, d, ctr, v) -> tuple[float, float]:
+    """The at-fault collision (0 or 1) and TTC (0 or 1) terms of ``_score`` for the ego boxes at ``ctr`` [K, 2]
+    (headings ``h``, their cosines ``ca`` and sines ``sa``, directions ``d``; rear axles ``rear``; speeds ``v``).
+
+    The four overlap tests (now, and each TTC projection) run as one separating-axis test over [4, M', K], on
+    the agents that can touch the ego box in at least one of them (:func:`_may_touch`); the decisions are those
+    of testing every agent, one test after the other (the TTC loop stops at the first projection with a hit: the
+    term is 0 iff some projection has one)."""
+    la, wa = np.asarray(ego.length, float) / 2, np.asarray(ego.width, float) / 2
+    ec = ctr[None] + (v[None, :] * TTC_TAUS[:, None])[..., None] * d[None]  # [3, K, 2] ego centres moved on
+    dxy = np.concatenate([(near.ax - ctr[None])[None], near.ahead - ec[:, None]])  # [4, M, K, 2] agent - ego
+    if np.isfinite(ca).all() and np.isfinite(sa).all() and np.isfinite(la) and np.isfinite(wa):
+        rows = _may_touch(dxy, near, max(float(la), float(wa)))
+        if rows.size == 0:
+            return 1.0, 1.0
+        dxy = dxy[:, rows]
+    else:
+        rows = slice(None)
+    ov = overlap_from_parts(dxy[..., 0], dxy[..., 1], ca, sa, la, wa, near.cb[rows], near.sb[rows], near.lb[rows],
+                            near.wb[rows])  # [4, M', K]
+    ax = near.ax[rows]
+    if ov[0].any():
+        mi, ki = np.nonzero(ov[0])
+        for m_, k_ in zip(mi, ki):
+            rel = ax[m_, k_] - rear[k_]
+            ang = abs((np.arctan2(rel[1], rel[0]) - h[k_] + np.pi) % (2 * np.pi) - np.pi)
+            if v[k_] <= 0.05 or ang > np.radians(150):
+                continue  # stopped ego / hit from behind: not at fault
+            return 0.0, 1.0
+    hit = ov[1:].any(0) & (v > 0.05)[None]
+    if hit.any():
+        mi, ki = np.nonzero(hit)
+        rel = ax[mi, ki] - rear[ki]
+        ang = np.abs((np.arctan2(rel[..., 1], rel[..., 0]) - h[ki] + np.pi) % (2 * np.pi) - np.pi)
+        if np.any(ang < np.radians(100)):
+            return 1.0, 0.0
+    return 1.0, 1.0
+
+
+def _may_touch(dxy: np.ndarray, near: _NearAgents, reach: float) -> np.ndarray:
+    """Indices of the agents whose box can overlap the ego box in some test at some step, given the centre
+    offsets ``dxy`` [T, M, K, 2] (agent - ego) and the ego's larger half extent ``reach``.
+
+    An agent is left out only if in every test at every step its centre is farther than ``sqrt(2) * (reach +
+    half diagonal) + 1 cm`` from the ego centre, with finite offsets and box parts: then along one of the ego's
+    two axes the centre offset exceeds the ego's half extent plus the agent's largest projected half extent
+    (|d . u| or |d . v| >= |d| / sqrt(2)), with a margin far above rounding, so the separating-axis test says
+    "apart" there. Agents with NaN or inf anywhere are always tested (the test's NaN comparisons decide)."""
+    d2 = dxy[..., 0] ** 2 + dxy[..., 1] ** 2
+    thr = np.sqrt(2.0) * (reach + near.radius) + 0.01
+    far = ((d2 > (thr * thr)[:, None]) & (d2 < np.inf)).all(axis=(0, 2)) & near.finite
+    return np.flatnonzero(~far)
+
+
+class _LaneIndex:
+    """Drivable-area lookup: is some corner farther than ``margin`` outside every lane (centreline distance minus
+    half width), computed from the lane points within reach of each corner only.
+
+    A lane point farther from a corner than ``max half width + margin + 1 mm`` passes ``dist - hw > margin`` for
+    sure, so leaving it out changes no decision; the points within reach are tested with the original formula.
+    Non-finite inputs fall back to testing every point."""
+
+    def __init__(self, lane_pts, lane_hw):
+        self.pts, self.hw = lane_pts, lane_hw
+        self.finite = bool(np.isfinite(lane_pts).all() and np.isfinite(lane_hw).all()) and len(lane_pts) > 0
+        self._tree = None
+        self.hw_max = float(np.max(lane_hw)) if self.finite else 0.0
+
+    def off_lanes(self, corners: np.ndarray, margin: float) -> bool:
+        if not (self.finite and np.isfinite(corners).all()):
+            dist = np.sqrt(((corners[:, None, :] - self.pts[None]) ** 2).sum(-1)) - self.hw[None]
+            return bool(np.any(dist.min(axis=1) > margin))
+        if self._tree is None:
+            from scipy.spatial import cKDTree
+
+            self._tree = cKDTree(self.pts)
+        reach = self.hw_max + margin + 1e-3
+        d_near, j_near = self._tree.query(corners)
+        if (d_near > reach).any():
+            return True  # no lane point within reach of that corner
+        # the nearest lane point is usually a witness that the corner is inside
+        dist = np.sqrt(((corners - self.pts[j_near]) ** 2).sum(-1)) - self.hw[j_near]
+        rest = np.flatnonzero(dist > margin)
+        if rest.size == 0:
+            return False
+        found = self._tree.query_ball_point(corners[rest], reach)
+        lens = np.fromiter((len(f) for f in found), np.intp, len(found))
+        if (lens == 0).any():
+            return True
+        idx = np.concatenate(found).astype(np.intp)
+        cid = np.repeat(rest, lens)
+        dist = np.sqrt(((corners[cid] - self.pts[idx]) ** 2).sum(-1)) - self.hw[idx]
+        inside = np.zeros(len(corners), bool)
+        inside[cid[~(dist > margin)]] = True
+        return not inside[rest].all()
+
+
+def _window_min(ls: np.ndarray, w: int) -> np.ndarray:
+    """``out[:, j] = ls[:, j:j + w + 1].min(axis=1)``: the minimum over a forward window (the min of the values
+    there whatever the order: NaN propagates either way; a zero, whose sign the order could pick, takes the
+    per-column loop)."""
+    m, k = ls.shape
+    if (ls == 0).any():
+        out = np.full_like(ls, np.inf)
+        for j in range(k):
+            out[:, j] = ls[:, j:j + w + 1].min(axis=1)
+        return out
+    out = ls.copy()
+    for dl in range(1, min(w, k - 1) + 1):
+        np.minimum(out[:, :k - dl], ls[:, dl:], out=out[:, :k - dl])
+    return out
