@@ -75,12 +75,12 @@ class EgoVehicle(Vehicle):
     def command(self, accel: float, steering: float, dt: float) -> None:
         """Set the command held over the next frame's sub-steps (clipped to the actuation limits)."""
         p = self.params
-        self.accel = float(np.clip(accel, p.accel_min, p.accel_max))
+        self.accel = float(min(max(accel, p.accel_min), p.accel_max))  # np.clip of scalars, as min/max
         rate = min(p.max_steer_rate, p.max_yaw_accel * p.wheelbase / max(self.speed, 1e-3))
         d_max = rate * dt
         target = self.steering + (float(steering) - self.steering) * min(1.0, dt / max(p.steer_tau, 1e-6))
-        steer = float(np.clip(target, self.steering - d_max, self.steering + d_max))
-        self.steering = float(np.clip(steer, -p.max_steer, p.max_steer))
+        steer = float(min(max(target, self.steering - d_max), self.steering + d_max))
+        self.steering = float(min(max(steer, -p.max_steer), p.max_steer))
 
     def act(self, action=None) -> None:
         """Commands come from :meth:`command`; highway-env's ``road.act()`` must not overwrite them."""
@@ -88,7 +88,7 @@ class EgoVehicle(Vehicle):
     def step(self, dt: float) -> None:
         p = self.params
         v0 = self.speed
-        v1 = float(np.clip(v0 + self.accel * dt, 0.0, p.max_speed))
+        v1 = float(min(max(v0 + self.accel * dt, 0.0), p.max_speed))
         v_mid = 0.5 * (v0 + v1)
         self.yaw_rate = v_mid * np.tan(self.steering) / p.wheelbase
         h_mid = self.heading + 0.5 * self.yaw_rate * dt
@@ -163,7 +163,7 @@ class TrajectoryTracker:
         v_ref_now = (s_t[1] - s_t[0]) / 0.1
         v_ref = (s_t[3] - s_t[2]) / 0.2
         err = v_ref_now - ego.speed
-        self._integral = float(np.clip(self._integral + err * dt, -1.0, 1.0))
+        self._integral = float(min(max(self._integral + err * dt, -1.0), 1.0))
         accel = (v_ref - ego.speed) / h + self.ki_speed * self._integral
         if v_ref < 0.05 and ego.speed < 0.3:
             accel = min(accel, -1.0)  # hold still (speed is clamped at 0)

@@ -195,6 +195,26 @@ def project(xy_path: np.ndarray, s_path: np.ndarray, point: np.ndarray) -> tuple
     return float(s_path[i] + u[i] * seg_len), lat, i
 
 
+def project_many(xy_path: np.ndarray, s_path: np.ndarray, points: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`project` of every point [A, 2] at once: ([A] s, [A] lateral offsets, [A] segment indices), element
+    by element the same operations (and values) as ``project`` of each point."""
+    points = np.asarray(points)
+    d = xy_path[1:] - xy_path[:-1]
+    l2 = np.maximum((d * d).sum(1), 1e-12)
+    rel = points[:, None, :] - xy_path[None, :-1]
+    u = np.clip((rel * d[None]).sum(-1) / l2[None], 0.0, 1.0)
+    proj = xy_path[None, :-1] + u[..., None] * d[None]
+    dist2 = ((points[:, None, :] - proj) ** 2).sum(-1)
+    i = np.argmin(dist2, axis=1)
+    a = np.arange(len(points))
+    seg_len = np.sqrt(l2[i])
+    t = d[i] / seg_len[:, None]
+    p_i = proj[a, i]
+    lat = t[:, 0] * (points[:, 1] - p_i[:, 1]) - t[:, 1] * (points[:, 0] - p_i[:, 0])
+    return s_path[i] + u[a, i] * seg_len, lat, i
+
+
 def _ego_obs(world) -> EgoObs:
     snaps = world.snapshots[-HISTORY_FRAMES:]
     pad = HISTORY_FRAMES - len(snaps)
@@ -202,7 +222,9 @@ def _ego_obs(world) -> EgoObs:
     now = world.snapshots[-1]
     hist = []
     for s in snaps:
-        lon = float(np.dot(s.ego_acc, [np.cos(s.ego_heading), np.sin(s.ego_heading)]))
+        lon = s.__dict__.get("_lon_acc")  # a pure function of the snapshot: computed once
+        if lon is None:
+            lon = s._lon_acc = float(np.dot(s.ego_acc, [np.cos(s.ego_heading), np.sin(s.ego_heading)]))
         hist.append([s.time_s - now.time_s, s.ego_rear[0], s.ego_rear[1], s.ego_heading, s.ego_speed, lon,
                      s.ego_yaw_rate])
     p = world.ego.params
@@ -237,6 +259,32 @@ def _agents_obs(world, radius: float | None) -> AgentsObs:
                      _ro(now.agent_heading[sel]), _ro(now.agent_vel[sel]), _ro(hx), _ro(hh), _ro(valid, bool))
 
 
+def _lanes_within(world, center: np.ndarray, radius: float) -> list:
+    """The world's lanes with a centreline point within ``radius`` of ``center`` (in the world's lane order):
+    ``min_i |xy_i - center|^2 <= radius^2`` per lane, the squared distances of all lanes' points at once (a
+    minimum does not depend on the order it is taken in; squares carry no sign of zero)."""
+    geoms = list(world.lanes.values())
+    cache = world.__dict__.get("_lane_points")
+    if cache is None or len(cache[0]) != len(geoms) or any(a is not b for a, b in zip(cache[0], geoms)):
+        sizes = [len(g.xy) for g in geoms]
+        pts = np.concatenate([g.xy for g in geoms]) if geoms and min(sizes) > 0 else None
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp) if pts is not None else None
+        cache = world._lane_points = (geoms, pts, starts)
+    if cache[1] is None:  # no lanes, or an empty one (np.min raises there): one lane at a time
+        return [g for g in geoms if np.min(np.sum((g.xy - center[None]) ** 2, axis=1)) <= radius ** 2]
+    d_min = np.minimum.reduceat(np.sum((cache[1] - center[None]) ** 2, axis=1), cache[2])
+    return [g for g, d in zip(geoms, (d_min <= radius ** 2).tolist()) if d]
+
+
+def _stop_points(world) -> list:
+    """The stop-line points of the world's signals (fixed geometry: computed once)."""
+    cache = world.__dict__.get("_stop_points")
+    if cache is None or cache[0] is not world.setup.stop_lines:
+        pts = [world.road.network.get_lane(idx).position(s_line, 0.0) for idx, s_line, _ in world.setup.stop_lines]
+        cache = world._stop_points = (world.setup.stop_lines, pts)
+    return cache[1]
+
+
 def build_observation(world, radius: float | None = PERCEPTION_RANGE_M) -> Observation:
     """The observation of the world's current frame."""
     now = world.snapshots[-1]
@@ -245,17 +293,15 @@ def build_observation(world, radius: float | None = PERCEPTION_RANGE_M) -> Obser
     route_set = set(world.route_ids)
     lanes = []
     lane_r = LANE_RANGE_M if radius is not None else np.inf
-    for geom in world.lanes.values():
-        if np.min(np.sum((geom.xy - now.ego_center[None]) ** 2, axis=1)) <= lane_r ** 2:
-            lanes.append(LaneObs(geom.lane_id, geom.xy, geom.heading, geom.width, geom.speed_limit,
-                                 geom.lane_id in route_set, geom.is_connector, geom.successors))
+    for geom in _lanes_within(world, now.ego_center, lane_r):
+        lanes.append(LaneObs(geom.lane_id, geom.xy, geom.heading, geom.width, geom.speed_limit,
+                             geom.lane_id in route_set, geom.is_connector, geom.successors))
     rg = route_geometry(world)
     s_ego, _, _ = project(rg["xy"], rg["s"], now.ego_rear)
     keep = (rg["s"] >= s_ego - ROUTE_BEHIND_M) & (rg["s"] <= s_ego + ROUTE_AHEAD_M)
     lights = []
-    for idx, s_line, light_id in world.setup.stop_lines:
-        lane = world.road.network.get_lane(idx)
-        lights.append(LightObs(light_id, f"{idx[0]}:{idx[1]}:{idx[2]}", _ro(lane.position(s_line, 0.0)),
+    for (idx, s_line, light_id), stop_xy in zip(world.setup.stop_lines, _stop_points(world)):
+        lights.append(LightObs(light_id, f"{idx[0]}:{idx[1]}:{idx[2]}", _ro(stop_xy),
                                now.lights.get(light_id, "green")))
     lane_now = world.lanes.get(now.ego_lane)
     return Observation(

@@ -129,7 +129,7 @@ class TrafficVehicle(IDMVehicle):
             return 0.0
         v0 = getattr(ego_vehicle, "target_speed", 0.0) or 0.0
         if ego_vehicle.lane is not None and ego_vehicle.lane.speed_limit is not None:
-            v0 = float(np.clip(v0, 0.0, ego_vehicle.lane.speed_limit))
+            v0 = float(min(max(v0, 0.0), ego_vehicle.lane.speed_limit))  # np.clip of a scalar
         v = max(ego_vehicle.speed, 0.0)
         if v0 < 0.1:
             acc = self.COMFORT_ACC_MIN if v > 0.0 else -1.0  # brake at b to a stop; speed is clamped at 0
@@ -480,13 +480,15 @@ class FastRoad(Road):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self._snap = None
+        self._offsets: dict = {}  # lane index -> the lanes searched with it (the network does not change)
 
     def _snapshot(self):
         from highway_env.vehicle.objects import Landmark
 
         objs = [o for o in self.vehicles + self.objects if not isinstance(o, Landmark)]
         pos = np.array([o.position for o in objs], dtype=np.float64).reshape(-1, 2)
-        self._snap = (objs, pos, {id(o): i for i, o in enumerate(objs)})
+        # the last item caches, per searched lane, (on-lane mask, s) of every object at these positions
+        self._snap = (objs, pos, {id(o): i for i, o in enumerate(objs)}, {})
         return self._snap
 
     def act(self) -> None:
@@ -495,21 +497,21 @@ class FastRoad(Road):
             vehicle.act()
         self._snap = None
 
-    def neighbour_vehicles(self, vehicle, lane_index=None):
-        lane_index = lane_index or vehicle.lane_index
-        if not lane_index:
-            return None, None
-        objs, pos, index = self._snap if self._snap is not None else self._snapshot_tmp()
-        lane = self.network.get_lane(lane_index)
-        s = lane.local_coordinates(vehicle.position)[0]
-        lanes_offsets = [(lane, 0.0)]
+    def _lanes_offsets(self, lane_index, lane) -> list:
+        """The lanes searched for neighbours on ``lane_index`` with the offsets of their arc lengths (highway-env's
+        order: the lane, its next lanes, its previous lanes)."""
+        key = (lane_index, bool(self.neighbour_vehicles_connected_lanes))
+        out = self._offsets.get(key)
+        if out is not None and out[0][0] is lane:
+            return out
+        out = [(lane, 0.0)]
         if self.neighbour_vehicles_connected_lanes:
             _from, _to, _id = lane_index
             for next_lanes in self.network.graph.get(_to, {}).values():
                 if _id < len(next_lanes):
-                    lanes_offsets.append((next_lanes[_id], lane.length))
+                    out.append((next_lanes[_id], lane.length))
                 elif next_lanes:
-                    lanes_offsets.append((next_lanes[0], lane.length))
+                    out.append((next_lanes[0], lane.length))
             for to_dict in self.network.graph.values():
                 if _from in to_dict:
                     prev_lanes = to_dict[_from]
@@ -519,14 +521,29 @@ class FastRoad(Road):
                         prev_lane = prev_lanes[0]
                     else:
                         continue
-                    lanes_offsets.append((prev_lane, -prev_lane.length))
+                    out.append((prev_lane, -prev_lane.length))
+        self._offsets[key] = out
+        return out
+
+    def neighbour_vehicles(self, vehicle, lane_index=None):
+        lane_index = lane_index or vehicle.lane_index
+        if not lane_index:
+            return None, None
+        objs, pos, index, on_lane = self._snap if self._snap is not None else self._snapshot_tmp()
+        lane = self.network.get_lane(lane_index)
+        s = lane.local_coordinates(vehicle.position)[0]
         n = len(objs)
         s_all = np.full(n, np.nan)
         matched = np.zeros(n, bool)
-        for search_lane, offset in lanes_offsets:
-            sv, lat = _local_coords(search_lane, pos)
-            on = (np.abs(lat) <= _width(search_lane) / 2 + 1.0) & (-search_lane.VEHICLE_LENGTH <= sv) & \
-                 (sv < search_lane.length + search_lane.VEHICLE_LENGTH) & ~matched
+        for search_lane, offset in self._lanes_offsets(lane_index, lane):
+            hit = on_lane.get(id(search_lane))
+            if hit is None:  # the same positions on the same lane: computed once per snapshot
+                sv, lat = _local_coords(search_lane, pos)
+                near = (np.abs(lat) <= _width(search_lane) / 2 + 1.0) & (-search_lane.VEHICLE_LENGTH <= sv) & \
+                       (sv < search_lane.length + search_lane.VEHICLE_LENGTH)
+                hit = on_lane[id(search_lane)] = (near, sv, search_lane)
+            near, sv, _ = hit
+            on = near & ~matched
             s_all[on] = sv[on] + offset
             matched |= on
         me = index.get(id(vehicle))
