@@ -34,10 +34,10 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..metrics.geometry import oriented_boxes_overlap
-from ..planners.expert import LAT_ACC, TIMES2, ExpertPlanner
-from ..world.geometry import IDMConfig, Path, idm_rollout_arrays, route_path, stop_line_obstacles
-from ..world.observation import Observation, project
+from ..metrics.geometry import overlap_from_parts
+from ..planners.expert import LAT_ACC, TIMES2, ExpertPlanner, _may_touch
+from ..world.geometry import IDMConfig, Path, idm_rollout_arrays, route_offset, route_path, stop_line_obstacles
+from ..world.observation import Observation, project_many
 
 GUIDANCE_DIM = 32
 LANES = ("route", "hold", "left", "right")
@@ -133,29 +133,42 @@ class DeliberativePlanner:
         lanes = [(lane, np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(lane.xy, axis=0), axis=1))]))
                  for lane in obs.lanes if len(lane.xy) >= 2]
         succ = {lane.lane_id: (lane, s) for lane, s in lanes}
-        for i in range(per.n):
-            if per.kind[i] != "vehicle" or speed[i] < 0.3 or not lanes:
-                continue
-            best, best_cost = None, np.inf
+        # the moving vehicles, each matched to the lane of least cost (all of them projected onto a lane at once)
+        movers = [i for i in range(per.n) if per.kind[i] == "vehicle" and not speed[i] < 0.3] if lanes else []
+        if movers:
+            pts, head = per.xy[movers], per.heading[movers]
+            match = []  # per lane: (s, lat, cost) of every mover
             for lane, s_l in lanes:
-                s_i, lat, seg = project(lane.xy, s_l, per.xy[i])
-                dh = abs((lane.heading[min(seg, len(lane.heading) - 1)] - per.heading[i] + np.pi) % (2 * np.pi) - np.pi)
-                cost = abs(lat) + 4.0 * dh
-                if cost < best_cost:
-                    best, best_cost = (lane, s_l, s_i, lat), cost
-            if best is None or best_cost > 3.0:
+                s_i, lat, seg = project_many(lane.xy, s_l, pts)
+                h_lane = lane.heading[np.minimum(seg, len(lane.heading) - 1)]
+                dh = np.abs((h_lane - head + np.pi) % (2 * np.pi) - np.pi)
+                match.append((s_i, lat, np.abs(lat) + 4.0 * dh))
+            costs = np.stack([m[2] for m in match], 1)  # [A, L]
+        chains: dict = {}
+        for a, i in enumerate(movers):
+            valid = costs[a] < np.inf  # the first strictly smallest cost wins; NaN never does
+            if not valid.any():
                 continue
+            j = int(np.argmin(np.where(valid, costs[a], np.inf)))
+            if costs[a, j] > 3.0:
+                continue
+            (lane, s_l), (s_all, lat_all, _) = lanes[j], match[j]
+            best = (lane, s_l, float(s_all[a]), float(lat_all[a]))
             lane, s_l, s_i, lat = best
-            xy_c, s_c = lane.xy, s_l
-            if lane.successors and lane.successors[0] in succ:  # extend through the first successor
-                nxt, s_n = succ[lane.successors[0]]
-                xy_c = np.concatenate([lane.xy, nxt.xy[1:]])
-                s_c = np.concatenate([s_l, s_l[-1] + s_n[1:]])
+            chain = chains.get(j)
+            if chain is None:  # the lane extended through its first successor, with headings (per lane, once)
+                xy_c, s_c = lane.xy, s_l
+                if lane.successors and lane.successors[0] in succ:
+                    nxt, s_n = succ[lane.successors[0]]
+                    xy_c = np.concatenate([lane.xy, nxt.xy[1:]])
+                    s_c = np.concatenate([s_l, s_l[-1] + s_n[1:]])
+                hh = np.unwrap(np.arctan2(np.gradient(xy_c[:, 1]), np.gradient(xy_c[:, 0])))
+                chain = chains[j] = (xy_c, s_c, hh)
+            xy_c, s_c, hh = chain
             q = s_i + speed[i] * TIMES2
             x = np.interp(q, s_c, xy_c[:, 0])
             y = np.interp(q, s_c, xy_c[:, 1])
             over = q > s_c[-1]
-            hh = np.unwrap(np.arctan2(np.gradient(xy_c[:, 1]), np.gradient(xy_c[:, 0])))
             h = np.interp(q, s_c, hh)
             if over.any():  # past the known lane: straight on
                 x[over] = xy_c[-1, 0] + np.cos(hh[-1]) * (q[over] - s_c[-1])
@@ -167,7 +180,7 @@ class DeliberativePlanner:
 
     # -- search ------------------------------------------------------------------------------------------------------
     def _lane_targets(self, obs: Observation) -> list[tuple[str, float]]:
-        _, e0, _ = project(obs.route_xy, obs.route_s, obs.ego.rear_xy)
+        e0 = route_offset(obs)
         out = [("route", 0.0)]
         if abs(e0) > 1.0:
             out.append(("hold", float(e0)))
@@ -187,23 +200,46 @@ class DeliberativePlanner:
         return out
 
     def _long_collision(self, ego, path: Path, s: np.ndarray, per, fxy, fh) -> bool:
-        """At-fault-ish collision with the predicted agents over the whole 8 s (every 0.4 s)."""
+        """At-fault-ish collision with the predicted agents over the whole 8 s (every 0.4 s).
+
+        Agents that cannot touch the ego box at any of those steps are left out of the overlap test (the
+        expert's :func:`~asscg.adapters.nuplan_like.planners.expert._may_touch`; the box parts of the agents are
+        prepared once per frame): the decision of testing them all."""
         if per.n == 0:
             return False
         ks = np.arange(0, len(s), 2)
         rear, h = path.at(s[ks])
-        ctr = rear + ego.rear_axle_to_center * np.stack([np.cos(h), np.sin(h)], -1)
-        over = oriented_boxes_overlap(ctr[None], h[None], ego.length, ego.width, fxy[:, ks], fh[:, ks],
-                                      per.length[:, None], per.width[:, None])
+        ca, sa = np.cos(h), np.sin(h)
+        ctr = rear + ego.rear_axle_to_center * np.stack([ca, sa], -1)
+        agents = self._long_agents(per, fxy, fh, ks)
+        la, wa = np.asarray(ego.length, float) / 2, np.asarray(ego.width, float) / 2
+        dxy = agents.ax - ctr[None]
+        rows = slice(None)
+        if np.isfinite(ca).all() and np.isfinite(sa).all() and np.isfinite(la) and np.isfinite(wa):
+            rows = _may_touch(dxy[None], agents, max(float(la), float(wa)))
+            if rows.size == 0:
+                return False
+        over = overlap_from_parts(dxy[rows, :, 0], dxy[rows, :, 1], ca, sa, la, wa, agents.cb[rows],
+                                  agents.sb[rows], agents.lb[rows], agents.wb[rows])
         if not over.any():
             return False
+        ax = agents.ax[rows]
         mi, ki = np.nonzero(over)
         for m_, k_ in zip(mi, ki):
-            rel = fxy[m_, ks[k_]] - rear[k_]
+            rel = ax[m_, k_] - rear[k_]
             ang = abs((np.arctan2(rel[1], rel[0]) - h[k_] + np.pi) % (2 * np.pi) - np.pi)
             if ang < np.radians(120):
                 return True
         return False
+
+    def _long_agents(self, per, fxy, fh, ks: np.ndarray) -> "_LongAgents":
+        key = (per, fxy, fh)
+        cached = self.__dict__.get("_long_cache")
+        if cached is not None and all(a is b for a, b in zip(cached[0], key)) and np.array_equal(cached[1], ks):
+            return cached[2]
+        out = _LongAgents(fxy[:, ks], fh[:, ks], per.length, per.width)
+        self._long_cache = (key, ks, out)
+        return out
 
     def _evaluate(self, obs, per, fxy, fh, speed, lane_pts, lane_hw, lane: str, off: float, factors, modes_cache):
         ego = obs.ego
@@ -294,8 +330,8 @@ def encode_decision(dec: SlowDecision, obs: Observation, elapsed_s: float = 0.0)
     t_v = np.arange(1, 17) * 0.5 + elapsed_s
     z[9:25] = np.interp(t_v, TIMES2, dec.v) / 10.0
     xy, _ = dec.path.at(np.interp(np.arange(1, 8) * 1.0 + elapsed_s, TIMES2, dec.s))
-    lat = [project(obs.route_xy, obs.route_s, p)[1] for p in xy]
-    z[25:32] = np.asarray(lat) / 3.5
+    lat = project_many(obs.route_xy, obs.route_s, xy)[1]  # project() of each point
+    z[25:32] = lat / 3.5
     return z
 
 
@@ -314,6 +350,19 @@ def _intent(dec: SlowDecision, per) -> str:
         parts.append(f"stop line in {dec.stop_s:.0f} m")
     parts.append(f"{per.n} agents seen, {per.occluded} occluded")
     return "; ".join(parts)
+
+
+class _LongAgents:
+    """The predicted agents at the long-collision steps, with the box parts of
+    :func:`~asscg.adapters.nuplan_like.metrics.geometry.oriented_boxes_overlap`."""
+
+    def __init__(self, ax, ah, length, width):
+        self.ax = ax
+        self.cb, self.sb = np.cos(ah), np.sin(ah)
+        self.lb, self.wb = np.asarray(length[:, None], float) / 2, np.asarray(width[:, None], float) / 2
+        self.finite = (np.isfinite(self.cb).all(1) & np.isfinite(self.sb).all(1) & np.isfinite(self.lb[:, 0])
+                       & np.isfinite(self.wb[:, 0]))
+        self.radius = np.sqrt(self.lb[:, 0] ** 2 + self.wb[:, 0] ** 2)
 
 
 class SlowPlannerTimer:
