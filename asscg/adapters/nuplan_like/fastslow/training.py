@@ -144,6 +144,26 @@ class _FrameExpert:
         return self._plan[1]
 
 
+class _FramePrivileged:
+    """``bench.privileged_state()``, built once per frame: the labeller and the expert-driven adapter both ask for
+    it (a pure function of the world's current frame; the expert only reads it)."""
+
+    def __init__(self, bench: NuplanLikeBenchmark):
+        self.bench = bench
+        self._last = None
+
+    def __call__(self):
+        world = self.bench.world
+        if world is None:
+            return self.bench.privileged_state()  # raises: no episode yet
+        last = self._last
+        if last is not None and last[0] is world and last[1] == len(world.snapshots):
+            return last[2]
+        priv = self.bench.privileged_state()
+        self._last = (world, len(world.snapshots), priv)
+        return priv
+
+
 class _Labeller:
     """The driving schedule ``base`` with the labels of every ``stride``-th frame taken where it decides (after the
     stepper's ``observe``, before the frame's slow call and fast plan): the observation's features, the expert's
@@ -152,8 +172,10 @@ class _Labeller:
     learned = False
     privileged = False
 
-    def __init__(self, base, stepper: EpisodeStepper, expert: _FrameExpert, slow: DeliberativePlanner, stride: int):
+    def __init__(self, base, stepper: EpisodeStepper, expert: _FrameExpert, slow: DeliberativePlanner, stride: int,
+                 privileged=None):
         self.base, self.stepper, self.expert, self.slow, self.stride = base, stepper, expert, slow, int(stride)
+        self.privileged_state = privileged or stepper.benchmark.privileged_state
         self.name = base.name
         self.feats: list[dict] = []
         self.targets: list[np.ndarray] = []
@@ -166,7 +188,7 @@ class _Labeller:
 
     def act(self, inp):
         obs = self.stepper.obs
-        traj = self.expert.plan(self.stepper.benchmark.privileged_state())  # every frame: the expert keeps state
+        traj = self.expert.plan(self.privileged_state())  # every frame: the expert keeps state
         if inp.frame % self.stride == 0:
             self.feats.append(fx.featurize(obs))
             self.targets.append(_target(obs, traj))
@@ -182,11 +204,12 @@ def collect_scene(bench: NuplanLikeBenchmark, scenario: Scenario, stride: int, s
     buffer hands the cached latent to the planner with its age), so the labels cover the states that schedules
     with stale guidance reach. The episode runs through the core's frame step (``EpisodeStepper``)."""
     expert = _FrameExpert()
-    adapter = driver if driver is not None else PlannerAdapter(expert, privileged_source=bench.privileged_state)
+    privileged = _FramePrivileged(bench)
+    adapter = driver if driver is not None else PlannerAdapter(expert, privileged_source=privileged)
     # alone in stage (i) (its guidance path is not trained yet), else guided
     schedule = f"every_{int(query_every)}" if driver is not None and query_every else "never"
     stepper = EpisodeStepper(bench, adapter, scenario, policy_name=schedule).start()
-    labels = _Labeller(make_policy(schedule), stepper, expert, slow, stride)
+    labels = _Labeller(make_policy(schedule), stepper, expert, slow, stride, privileged)
     run_stepper(stepper, labels)
     if stepper.failure:  # the world or the planner raised (a cut-short episode only scores as incomplete)
         raise RuntimeError(f"fast_train: the episode of {scenario.scene_id} failed: {stepper.failure}")
