@@ -35,10 +35,11 @@ class Path:
         return np.stack([x, y], -1), h
 
     def s_list(self) -> list:
-        """``s`` as a list of floats (cached per ``s`` array): the scalar interpolations of the IDM read it."""
+        """``s`` as a list of floats (cached for these values): the scalar interpolations of the IDM read it."""
+        key = _content(self.s)
         cache = self.__dict__.get("_s_list")
-        if cache is None or cache[0] is not self.s:
-            cache = self._s_list = (self.s, np.asarray(self.s, np.float64).tolist())
+        if cache is None or cache[0] != key:
+            cache = self._s_list = (key, np.asarray(self.s, np.float64).tolist())
         return cache[1]
 
     def project_points(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -347,17 +348,24 @@ def idm_rollout_arrays(v0_speed: float, path: Path, lead_s: np.ndarray, lead_v: 
     return np.array(s, np.float64), np.array(v, np.float64)
 
 
-_LEADERS: tuple | None = None  # (lead_s, lead_v, n, candidates) of the last rollout: a frame's share them
+_LEADERS: tuple | None = None  # ((lead_s, lead_v, n) contents, candidates) of the last rollout: a frame's share them
+
+
+def _content(a: np.ndarray) -> tuple:
+    """A cache key for an array's values (dtype, shape, bytes): caches keyed by it survive in-place changes."""
+    a = np.asarray(a)
+    return a.dtype.str, a.shape, a.tobytes()
 
 
 def _leader_candidates(lead_s: np.ndarray, lead_v: np.ndarray, n: int) -> tuple:
     """Per step k < n - 1 the leaders with a finite arc length, sorted by (arc length, leader index): (bounds,
     arc lengths, speeds, leader indices), step k's in ``[bounds[k], bounds[k + 1])``; cached for the last
-    (lead_s, lead_v) -- the speed factors of a path share them."""
+    (lead_s, lead_v) values -- the speed factors of a path share them."""
     global _LEADERS
+    key = (_content(lead_s), _content(lead_v), n)
     cached = _LEADERS  # read once: another thread may replace it
-    if cached is not None and cached[0] is lead_s and cached[1] is lead_v and cached[2] == n:
-        return cached[3]
+    if cached is not None and cached[0] == key:
+        return cached[1]
     if lead_s.shape[1] < n - 1 or lead_v.shape[1] < n - 1:
         raise IndexError(f"leaders cover {lead_s.shape[1]} steps, the rollout needs {n - 1}")
     ls = np.asarray(lead_s[:, :n - 1], np.float64)
@@ -367,7 +375,7 @@ def _leader_candidates(lead_s: np.ndarray, lead_v: np.ndarray, n: int) -> tuple:
     kk, mm, vals = kk[order], mm[order], vals[order]
     out = (np.searchsorted(kk, np.arange(n)).tolist(), vals.tolist(),
            np.asarray(lead_v[mm, kk], np.float64).tolist(), mm.tolist())
-    _LEADERS = (lead_s, lead_v, n, out)
+    _LEADERS = (key, out)
     return out
 
 
@@ -416,10 +424,11 @@ def _envelope_cap(path: Path, speed_factor: float, lat_acc_max: float | None) ->
 
 
 def _speed_envelope_list(path: Path, speed_factor: float, lat_acc_max: float | None, decel: float = 1.5) -> list:
-    """:func:`speed_envelope` as a list of floats, cached on the path per (factor, lateral limit, decel)."""
+    """:func:`speed_envelope` as a list of floats, cached on the path (for its current s, limits and curvature)
+    per (factor, lateral limit, decel)."""
     cache = path.__dict__.get("_env_cache")
-    ident = (path.s, path.speed_limit, path.curvature)
-    if cache is None or any(a is not b for a, b in zip(cache[0], ident)):
+    ident = (_content(path.s), _content(path.speed_limit), _content(path.curvature))
+    if cache is None or cache[0] != ident:
         cache = path._env_cache = (ident, {})
     key = tuple(None if x is None else float(x).hex() for x in (speed_factor, lat_acc_max, decel))  # -0.0 != 0.0
     env = cache[1].get(key)
