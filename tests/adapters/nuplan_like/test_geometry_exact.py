@@ -218,9 +218,31 @@ def test_path_caches_follow_reassigned_arrays():
     assert same(geo._speed_envelope_list(path, 0.8, 2.6), e1)
     path.speed_limit = path.speed_limit * 0.5
     assert same(geo._speed_envelope_list(path, 0.8, 2.6), ref_speed_envelope(path, 0.8, 2.6))
+    path.speed_limit[10:20] = 3.0  # in place
+    assert same(geo._speed_envelope_list(path, 0.8, 2.6), ref_speed_envelope(path, 0.8, 2.6))
     path.s = path.s * 2.0
     assert path.s_list() == path.s.tolist()
+    path.s[5:] += 1.0
+    assert path.s_list() == path.s.tolist()
+    assert same(geo._speed_envelope_list(path, 0.8, 2.6), ref_speed_envelope(path, 0.8, 2.6))
     assert math.isfinite(sum(geo._speed_envelope_list(path, 0.8, 2.6)))
+
+
+def test_leader_cache_follows_changed_values():
+    from asscg.adapters.nuplan_like.planners.expert import TIMES2
+
+    rng = np.random.default_rng(15)
+    path = random_path(rng, 150)
+    lead_s = np.full((2, len(TIMES2)), np.inf)
+    lead_s[0] = 30.0 + np.arange(len(TIMES2)) * 0.5
+    lead_v = np.full((2, len(TIMES2)), 2.5)
+    cfg = IDMConfig()
+    for _ in range(3):
+        kw = dict(times=TIMES2, lat_acc_max=2.6)
+        assert all(same(a, b) for a, b in zip(geo.idm_rollout_arrays(10.0, path, lead_s, lead_v, cfg, **kw),
+                                              ref_idm_rollout_arrays(10.0, path, lead_s, lead_v, cfg, **kw)))
+        lead_s[0] -= 12.0  # the same arrays, changed in place
+        lead_s[1, 5:] = 8.0
 
 
 # -- the expert's proposal score ---------------------------------------------------------------------------------
@@ -438,7 +460,7 @@ def test_project_many_matches_project():
 
 
 def _captured_scores(scenes, frames):
-    """The expert's _score arguments over some frames of real scenes."""
+    """The expert's _score arguments (one tuple per proposal) over some frames of real scenes."""
     from asscg.adapters.nuplan_like.planners.expert import ExpertPlanner
     from asscg.adapters.nuplan_like.world.observation import build_privileged
     from asscg.adapters.nuplan_like.world.scenarios import generate
@@ -446,13 +468,13 @@ def _captured_scores(scenes, frames):
 
     out = []
     planner = ExpertPlanner()
-    orig = planner._score
+    orig = planner._score_many
 
-    def capture(*a):
-        out.append(a)
-        return orig(*a)
+    def capture(ego, proposals, ag, fxy, fh, sp, lane_pts, lane_hw):
+        out.extend((ego, path, s, v, ag, fxy, fh, sp, lane_pts, lane_hw, None) for path, s, v in proposals)
+        return orig(ego, proposals, ag, fxy, fh, sp, lane_pts, lane_hw)
 
-    planner._score = capture
+    planner._score_many = capture
     for stype, seed in scenes:
         world = NuplanLikeWorld(generate(stype, seed), f"{stype}/{seed}", warmup_frames=5)
         planner.reset(None)
@@ -657,3 +679,47 @@ def test_observations_match_reference():
             for light, (idx, s_line, _) in zip(obs.lights, world.setup.stop_lines):
                 assert same(light.stop_xy, world.road.network.get_lane(idx).position(s_line, 0.0))
             world.step(idm.plan(obs))
+
+
+def _frames(calls):
+    """Consecutive _score calls of one frame (same ego, agents, forecasts, lanes): [(context, proposals)]."""
+    groups = []
+    for a in calls:
+        ctx = (a[0], a[4], a[5], a[6], a[7], a[8], a[9])
+        if groups and all(x is y for x, y in zip(groups[-1][0], ctx)):
+            groups[-1][1].append((a[1], a[2], a[3]))
+        else:
+            groups.append((ctx, [(a[1], a[2], a[3])]))
+    return groups
+
+
+def test_score_many_matches_reference():
+    """All proposals of a frame scored together (as the planners do), also with an agent forced onto them."""
+    from asscg.adapters.nuplan_like.planners.expert import ExpertPlanner
+
+    calls = _captured_scores([("near_multiple_vehicles", 3), ("waiting_for_pedestrian_to_cross", 2)], 5)
+    rng = np.random.default_rng(16)
+    ex = ExpertPlanner()
+    outcomes = set()
+    for (ego, ag, fxy, fh, sp, lane_pts, lane_hw), props in _frames(calls):
+        variants = [(fxy, fh)]
+        for _ in range(3):  # one agent moved onto some proposal's boxes, for every proposal of the frame
+            path, s, v = props[int(rng.integers(0, len(props)))]
+            moved = _crash_into((ego, path, s, v, ag, fxy, fh, sp, lane_pts, lane_hw, None), rng)
+            if moved is not None:
+                variants.append((moved[5], moved[6]))
+        for fx_, fh_ in variants:
+            got = ex._score_many(ego, props, ag, fx_, fh_, sp, lane_pts, lane_hw)
+            for (path, s, v), g in zip(props, got):
+                ref = ref_score(ego, path, s, v, ag, fx_, fh_, sp, lane_pts, lane_hw, None)
+                assert same(g, ref)
+                outcomes.add(ref[:2])
+    assert {(0.0, 1.0), (1.0, 1.0)} <= outcomes
+
+
+def test_row_sums_are_the_sums_of_the_rows():
+    rng = np.random.default_rng(17)
+    for n in (1, 2, 5, 21, 40):
+        for k in (5, 8, 16, 21, 41, 130):
+            a = np.maximum(rng.normal(0, 1, (n, k)) * 10 ** rng.uniform(-3, 3, (n, 1)), 0.0)
+            assert same(a.sum(axis=1), [row.sum() for row in a])

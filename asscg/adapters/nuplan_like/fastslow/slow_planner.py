@@ -253,16 +253,19 @@ class DeliberativePlanner:
             modes = [(False, plain)] + ([(True, antic)] if any_cross else [])
             modes_cache[key] = (path, stop_s, modes)
         path, stop_s, modes = modes_cache[key]
-        out = []
+        rolled = []
         for yields, (lead_s, lead_v) in modes:
             for f in factors:
                 s, v = idm_rollout_arrays(ego.speed, path, lead_s, lead_v, self._pdm.config, speed_factor=f,
                                           front_offset=front, lat_acc_max=LAT_ACC, stop_s=stop_s, times=TIMES2)
-                mult, ttc, slc, comf, _ = self._pdm._score(ego, path, s, v, per, fxy, fh, speed, lane_pts, lane_hw,
-                                                           None)
-                if mult > 0 and self._long_collision(ego, path, s, per, fxy, fh):
-                    mult = 0.0
-                out.append((lane, off, f, yields, path, s, v, stop_s, mult, ttc, slc, comf, float(s[-1])))
+                rolled.append((yields, f, s, v))
+        scores = self._pdm._score_many(ego, [(path, s, v) for _, _, s, v in rolled], per, fxy, fh, speed, lane_pts,
+                                       lane_hw)
+        out = []
+        for (yields, f, s, v), (mult, ttc, slc, comf, _) in zip(rolled, scores):
+            if mult > 0 and self._long_collision(ego, path, s, per, fxy, fh):
+                mult = 0.0
+            out.append((lane, off, f, yields, path, s, v, stop_s, mult, ttc, slc, comf, float(s[-1])))
         return out
 
     def plan(self, obs: Observation) -> SlowDecision:

@@ -119,22 +119,78 @@ class ExpertPlanner:
 
     # -- scoring --------------------------------------------------------------------------------------------------
     def _score(self, ego, path, s, v, ag, fxy, fheading, speed, lane_pts, lane_hw, progress_ref):
-        """(collision x drivable multiplier, TTC, speed-limit compliance, comfort, progress) of one proposal.
+        """(collision x drivable multiplier, TTC, speed-limit compliance, comfort, progress) of one proposal
+        (:meth:`_score_many` of that one)."""
+        return self._score_many(ego, [(path, s, v)], ag, fxy, fheading, speed, lane_pts, lane_hw)[0]
 
-        The agents near the ego and their box parts are prepared once per frame (:meth:`_near_agents`), agents
-        that cannot touch the ego box at any step are left out of the overlap tests (:func:`_may_touch`), and the
-        drivable-area check looks only at lane points within reach of a corner (:meth:`_lane_index`): the same
-        decisions as testing every agent and every lane point (``tests/adapters/nuplan_like/test_geometry_exact.py``
-        keeps that version). It reads ``s`` and ``v`` up to ``K_SCORE`` only: proposals that agree there (speed
-        factors held back by the same leader, say) share one evaluation (:meth:`_memo`)."""
+    def _score_many(self, ego, proposals, ag, fxy, fheading, speed, lane_pts, lane_hw) -> list[tuple]:
+        """:meth:`_score` of each (path, s, v) of ``proposals``, computed together.
+
+        Every proposal gets exactly the numbers of scoring it alone with the straightforward code
+        (``tests/adapters/nuplan_like/test_geometry_exact.py`` keeps it); the work is shared: the agents near the
+        ego and their box parts are prepared once per frame (:meth:`_near_agents`), the overlap tests of all
+        proposals (now and the three TTC projections) run as one separating-axis test on the agents that can touch
+        some proposal's ego box (:func:`_may_touch`), the drivable-area corners of all proposals are looked up at
+        once among the lane points within their reach (:class:`_LaneIndex`), and comfort and speed limits are
+        computed per row of the stacked proposals. Only ``s`` and ``v`` up to ``K_SCORE`` are read: proposals that
+        agree there (speed factors held back by the same leader, say) are scored once (:meth:`_memo`)."""
         k = K_SCORE
         memo = self._memo(ego, ag, fxy, fheading, speed, lane_pts, lane_hw)
-        key = (id(path), s.dtype.str, s[:k].tobytes(), v.dtype.str, v[:k].tobytes())
-        hit = memo.get(key)
-        if hit is not None and hit[0] is path:
-            return hit[1]
-        out = self._score_once(ego, path, s, v, ag, fxy, fheading, speed, lane_pts, lane_hw)
-        memo[key] = (path, out)
+        out: list = [None] * len(proposals)
+        todo, first = [], {}
+        for i, (path, s, v) in enumerate(proposals):
+            key = (id(path), s.dtype.str, s[:k].tobytes(), v.dtype.str, v[:k].tobytes())
+            hit = memo.get(key)
+            if hit is not None and hit[0] is path:
+                out[i] = hit[1]
+            elif key in first:
+                first[key].append(i)
+            else:
+                first[key] = [i]
+                todo.append((key, path, s, v))
+        if not todo:
+            return out
+        n = len(todo)
+        paths = [t[1] for t in todo]
+        S = np.stack([t[2][:k] for t in todo])  # [P, k]
+        V = np.stack([t[3][:k] for t in todo])
+        rear, h = np.zeros((n, k, 2)), np.zeros((n, k))
+        lim, kap = np.zeros((n, k)), np.zeros((n, k))
+        for path, rows in _by_path(paths):  # path lookups of all proposals on one path at once
+            rear[rows], h[rows] = path.at(S[rows])
+            kap[rows] = np.interp(S[rows], path.s, path.curvature)
+            lim[rows] = np.interp(S[rows], path.s, path.speed_limit)
+        ca, sa = np.cos(h), np.sin(h)
+        d = np.stack([ca, sa], -1)
+        ctr = rear + ego.rear_axle_to_center * d
+        coll, ttc = np.ones(n), np.ones(n)
+        if ag.n:
+            near = self._near_agents(ego, ag, fxy, fheading, speed)
+            if near is not None:
+                coll, ttc = _collision_and_ttc(near, ego, rear, h, ca, sa, d, ctr, V)
+        # drivable area: corners within the lanes (+0.3 m)
+        ks = np.arange(0, k, 4)
+        d_k = d[:, ks]
+        n_ = np.stack([-d_k[..., 1], d_k[..., 0]], -1)
+        hl, hw = 0.5 * ego.length, 0.5 * ego.width
+        c_k, long_, lat_ = ctr[:, ks], hl * d_k, hw * n_
+        front, back = c_k + long_, c_k - long_
+        corners = np.concatenate([front + lat_, front - lat_, back + lat_, back - lat_], axis=1)  # [P, 24, 2]
+        dac = np.ones(n)
+        if lane_pts is not None:
+            off = self._lane_index(lane_pts, lane_hw).corners_off(corners.reshape(-1, 2), 0.3 + 0.15)
+            dac[off.reshape(n, -1).any(1)] = 0.0
+        # comfort and speed limit (row by row: the reductions of each row are those of the row alone)
+        acc = np.diff(V, axis=1) / DT2
+        lat = V ** 2 * np.abs(kap)
+        comf = (acc.min(axis=1, initial=0) > -4.0) & (acc.max(axis=1, initial=0) < 2.4) & (lat.max(axis=1) < 4.5)
+        over = np.maximum(V - lim, 0.0).sum(axis=1) * DT2
+        for j, (key, path, s, v) in enumerate(todo):
+            slc = max(0.0, 1.0 - over[j] / (2.23 * 4.0))
+            res = (float(coll[j]) * float(dac[j]), float(ttc[j]), slc, 1.0 if comf[j] else 0.0, float(s[k - 1]))
+            memo[key] = (path, res)
+            for i in first[key]:
+                out[i] = res
         return out
 
     def _memo(self, *context) -> dict:
@@ -144,39 +200,6 @@ class ExpertPlanner:
             return cached[1]
         self._score_memo = (context, {})
         return self._score_memo[1]
-
-    def _score_once(self, ego, path, s, v, ag, fxy, fheading, speed, lane_pts, lane_hw):
-        k = K_SCORE
-        rear, h = path.at(s[:k])
-        ca, sa = np.cos(h), np.sin(h)
-        d = np.stack([ca, sa], -1)
-        ctr = rear + ego.rear_axle_to_center * d
-        coll = 1.0
-        ttc = 1.0
-        if ag.n:
-            near = self._near_agents(ego, ag, fxy, fheading, speed)
-            if near is not None:
-                coll, ttc = _collision_and_ttc(near, ego, rear, h, ca, sa, d, ctr, v[:k])
-        # drivable area: corners within the lanes (+0.3 m)
-        ks = np.arange(0, k, 4)
-        d_k = d[ks]
-        n_ = np.stack([-d_k[:, 1], d_k[:, 0]], -1)
-        hl, hw = 0.5 * ego.length, 0.5 * ego.width
-        c_k, long_, lat_ = ctr[ks], hl * d_k, hw * n_
-        front, back = c_k + long_, c_k - long_
-        corners = np.concatenate([front + lat_, front - lat_, back + lat_, back - lat_])
-        dac = 1.0
-        if lane_pts is not None and self._lane_index(lane_pts, lane_hw).off_lanes(corners, 0.3 + 0.15):
-            dac = 0.0
-        # comfort and speed limit
-        acc = np.diff(v[:k]) / DT2
-        lat = v[:k] ** 2 * np.abs(np.interp(s[:k], path.s, path.curvature))
-        comf = 1.0 if (acc.min(initial=0) > -4.0 and acc.max(initial=0) < 2.4 and lat.max() < 4.5) else 0.0
-        lim = np.interp(s[:k], path.s, path.speed_limit)
-        over = np.maximum(v[:k] - lim, 0.0).sum() * DT2
-        slc = max(0.0, 1.0 - over / (2.23 * 4.0))
-        prog = float(s[k - 1])
-        return coll * dac, ttc, slc, comf, prog
 
     def _near_agents(self, ego, ag, fxy, fheading, speed):
         """The agents near the ego that :meth:`_score` checks (``None`` if none), with their box parts; computed
@@ -235,10 +258,9 @@ class ExpertPlanner:
                                               front_offset=front, lat_acc_max=LAT_ACC, stop_s=stop_s,
                                               times=TIMES2)
                     proposals.append(((pname, f, anticipate), path, s, v))
-        scored = []
-        for key, path, s, v in proposals:
-            scored.append((key, path, s, v) + self._score(ego, path, s, v, ag, fxy, fheading, speed, lane_pts,
-                                                          lane_hw, None))
+        scores = self._score_many(ego, [(path, s, v) for _, path, s, v in proposals], ag, fxy, fheading, speed,
+                                  lane_pts, lane_hw)
+        scored = [prop + sc for prop, sc in zip(proposals, scores)]
         safe_prog = [r[-1] for r in scored if r[4] > 0]
         ref = max(max(safe_prog) if safe_prog else 0.0, 1.0)
         best, best_val = None, -np.inf
@@ -281,43 +303,53 @@ class _NearAgents:
         self.radius = np.sqrt(self.lb[:, 0] ** 2 + self.wb[:, 0] ** 2)  # half diagonals
 
 
-def _collision_and_ttc(near: _NearAgents, ego, rear, h, ca, sa, d, ctr, v) -> tuple[float, float]:
-    """The at-fault collision (0 or 1) and TTC (0 or 1) terms of ``_score`` for the ego boxes at ``ctr`` [K, 2]
-    (headings ``h``, their cosines ``ca`` and sines ``sa``, directions ``d``; rear axles ``rear``; speeds ``v``).
+def _collision_and_ttc(near: _NearAgents, ego, rear, h, ca, sa, d, ctr, v) -> tuple[np.ndarray, np.ndarray]:
+    """The at-fault collision and TTC terms (0 or 1 each, [P]) of ``_score`` for P proposals: ego boxes at
+    ``ctr`` [P, K, 2] (headings ``h``, their cosines ``ca`` and sines ``sa``, directions ``d``; rear axles
+    ``rear``; speeds ``v`` [P, K]).
 
-    The four overlap tests (now, and each TTC projection) run as one separating-axis test over [4, M', K], on
-    the agents that can touch the ego box in at least one of them (:func:`_may_touch`); the decisions are those
-    of testing every agent, one test after the other (the TTC loop stops at the first projection with a hit: the
-    term is 0 iff some projection has one)."""
+    The four overlap tests of every proposal (now, and each TTC projection) run as one separating-axis test over
+    [P, 4, M', K], on the agents that can touch the ego box of some proposal in at least one of them
+    (:func:`_may_touch`; testing more agents than needed changes no result); the decisions are those of testing
+    every agent, one test after the other (the TTC loop stops at the first projection with a hit: the term is 0
+    iff some projection has one)."""
+    n = len(ctr)
+    coll, ttc = np.ones(n), np.ones(n)
     la, wa = np.asarray(ego.length, float) / 2, np.asarray(ego.width, float) / 2
-    ec = ctr[None] + (v[None, :] * TTC_TAUS[:, None])[..., None] * d[None]  # [3, K, 2] ego centres moved on
-    dxy = np.concatenate([(near.ax - ctr[None])[None], near.ahead - ec[:, None]])  # [4, M, K, 2] agent - ego
+    ec = ctr[:, None] + (v[:, None, :] * TTC_TAUS[None, :, None])[..., None] * d[:, None]  # [P, 3, K, 2]
+    dxy = np.concatenate([(near.ax[None] - ctr[:, None])[:, None], near.ahead[None] - ec[:, :, None]],
+                         axis=1)  # [P, 4, M, K, 2] agent - ego
     if np.isfinite(ca).all() and np.isfinite(sa).all() and np.isfinite(la) and np.isfinite(wa):
-        rows = _may_touch(dxy, near, max(float(la), float(wa)))
+        rows = _may_touch(dxy.reshape((-1,) + dxy.shape[2:]), near, max(float(la), float(wa)))
         if rows.size == 0:
-            return 1.0, 1.0
-        dxy = dxy[:, rows]
+            return coll, ttc
+        dxy = dxy[:, :, rows]
     else:
         rows = slice(None)
-    ov = overlap_from_parts(dxy[..., 0], dxy[..., 1], ca, sa, la, wa, near.cb[rows], near.sb[rows], near.lb[rows],
-                            near.wb[rows])  # [4, M', K]
+    ov = overlap_from_parts(dxy[..., 0], dxy[..., 1], ca[:, None, None], sa[:, None, None], la, wa,
+                            near.cb[rows], near.sb[rows], near.lb[rows], near.wb[rows])  # [P, 4, M', K]
     ax = near.ax[rows]
-    if ov[0].any():
-        mi, ki = np.nonzero(ov[0])
-        for m_, k_ in zip(mi, ki):
-            rel = ax[m_, k_] - rear[k_]
-            ang = abs((np.arctan2(rel[1], rel[0]) - h[k_] + np.pi) % (2 * np.pi) - np.pi)
-            if v[k_] <= 0.05 or ang > np.radians(150):
-                continue  # stopped ego / hit from behind: not at fault
-            return 0.0, 1.0
-    hit = ov[1:].any(0) & (v > 0.05)[None]
-    if hit.any():
-        mi, ki = np.nonzero(hit)
-        rel = ax[mi, ki] - rear[ki]
-        ang = np.abs((np.arctan2(rel[..., 1], rel[..., 0]) - h[ki] + np.pi) % (2 * np.pi) - np.pi)
-        if np.any(ang < np.radians(100)):
-            return 1.0, 0.0
-    return 1.0, 1.0
+    now = ov[:, 0].any(axis=(1, 2))
+    hit = ov[:, 1:].any(axis=1) & (v > 0.05)[:, None, :]  # [P, M', K]
+    for p in np.flatnonzero(now | hit.any(axis=(1, 2))).tolist():
+        if now[p]:
+            mi, ki = np.nonzero(ov[p, 0])
+            for m_, k_ in zip(mi, ki):
+                rel = ax[m_, k_] - rear[p, k_]
+                ang = abs((np.arctan2(rel[1], rel[0]) - h[p, k_] + np.pi) % (2 * np.pi) - np.pi)
+                if v[p, k_] <= 0.05 or ang > np.radians(150):
+                    continue  # stopped ego / hit from behind: not at fault
+                coll[p] = 0.0
+                break
+            if coll[p] == 0.0:
+                continue  # no TTC term once at fault
+        if hit[p].any():
+            mi, ki = np.nonzero(hit[p])
+            rel = ax[mi, ki] - rear[p, ki]
+            ang = np.abs((np.arctan2(rel[..., 1], rel[..., 0]) - h[p, ki] + np.pi) % (2 * np.pi) - np.pi)
+            if np.any(ang < np.radians(100)):
+                ttc[p] = 0.0
+    return coll, ttc
 
 
 def _may_touch(dxy: np.ndarray, near: _NearAgents, reach: float) -> np.ndarray:
@@ -349,33 +381,46 @@ class _LaneIndex:
         self._tree = None
         self.hw_max = float(np.max(lane_hw)) if self.finite else 0.0
 
-    def off_lanes(self, corners: np.ndarray, margin: float) -> bool:
+    def corners_off(self, corners: np.ndarray, margin: float) -> np.ndarray:
+        """[N] whether each corner [N, 2] is farther than ``margin`` outside every lane: the original
+        ``(sqrt(|corner - pts|^2) - hw).min(axis=1) > margin``, decided from the lane points within reach."""
         if not (self.finite and np.isfinite(corners).all()):
             dist = np.sqrt(((corners[:, None, :] - self.pts[None]) ** 2).sum(-1)) - self.hw[None]
-            return bool(np.any(dist.min(axis=1) > margin))
+            return dist.min(axis=1) > margin
         if self._tree is None:
             from scipy.spatial import cKDTree
 
             self._tree = cKDTree(self.pts)
         reach = self.hw_max + margin + 1e-3
         d_near, j_near = self._tree.query(corners)
-        if (d_near > reach).any():
-            return True  # no lane point within reach of that corner
+        off = d_near > reach  # no lane point within reach
         # the nearest lane point is usually a witness that the corner is inside
-        dist = np.sqrt(((corners - self.pts[j_near]) ** 2).sum(-1)) - self.hw[j_near]
-        rest = np.flatnonzero(dist > margin)
-        if rest.size == 0:
-            return False
-        found = self._tree.query_ball_point(corners[rest], reach)
-        lens = np.fromiter((len(f) for f in found), np.intp, len(found))
-        if (lens == 0).any():
-            return True
-        idx = np.concatenate(found).astype(np.intp)
-        cid = np.repeat(rest, lens)
-        dist = np.sqrt(((corners[cid] - self.pts[idx]) ** 2).sum(-1)) - self.hw[idx]
-        inside = np.zeros(len(corners), bool)
-        inside[cid[~(dist > margin)]] = True
-        return not inside[rest].all()
+        dist = np.sqrt(((corners - self.pts[np.minimum(j_near, len(self.pts) - 1)]) ** 2).sum(-1)) \
+            - self.hw[np.minimum(j_near, len(self.pts) - 1)]
+        rest = np.flatnonzero(~off & (dist > margin))
+        if rest.size:
+            found = self._tree.query_ball_point(corners[rest], reach)
+            lens = np.fromiter((len(f) for f in found), np.intp, len(found))
+            inside = np.zeros(len(corners), bool)
+            if lens.sum():
+                idx = np.concatenate([f for f in found if len(f)]).astype(np.intp)
+                cid = np.repeat(rest, lens)
+                dist = np.sqrt(((corners[cid] - self.pts[idx]) ** 2).sum(-1)) - self.hw[idx]
+                inside[cid[~(dist > margin)]] = True
+            off[rest] = ~inside[rest]
+        return off
+
+    def off_lanes(self, corners: np.ndarray, margin: float) -> bool:
+        """Whether some corner is off every lane (:meth:`corners_off`)."""
+        return bool(self.corners_off(corners, margin).any())
+
+
+def _by_path(paths: list) -> list[tuple]:
+    """(path, indices) of the proposals on each distinct path object, in order of first appearance."""
+    groups: dict = {}
+    for i, p in enumerate(paths):
+        groups.setdefault(id(p), (p, []))[1].append(i)
+    return [(p, np.asarray(rows)) for p, rows in groups.values()]
 
 
 def _window_min(ls: np.ndarray, w: int) -> np.ndarray:
