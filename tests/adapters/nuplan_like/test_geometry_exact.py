@@ -723,3 +723,30 @@ def test_row_sums_are_the_sums_of_the_rows():
         for k in (5, 8, 16, 21, 41, 130):
             a = np.maximum(rng.normal(0, 1, (n, k)) * 10 ** rng.uniform(-3, 3, (n, 1)), 0.0)
             assert same(a.sum(axis=1), [row.sum() for row in a])
+
+
+def test_long_collisions_of_many_plans_match_reference():
+    from types import SimpleNamespace
+
+    from asscg.adapters.nuplan_like.fastslow.slow_planner import DeliberativePlanner
+
+    calls = _captured_scores([("near_multiple_vehicles", 3), ("stopping_with_lead", 1)], 4)
+    rng = np.random.default_rng(18)
+    slow = DeliberativePlanner(budget=0)
+    hits = set()
+    for (ego, ag, fxy, fh, sp, _, _), props in _frames(calls):
+        variants = [(fxy, fh)]
+        for _ in range(2):
+            path, s, v = props[int(rng.integers(0, len(props)))]
+            moved = _crash_into((ego, path, s, v, ag, fxy, fh, sp, None, None, None), rng)
+            if moved is not None:
+                variants.append((moved[5], moved[6]))
+        per = SimpleNamespace(n=ag.n, length=ag.length, width=ag.width)
+        for fx_, fh_ in variants:
+            for path in {id(p): p for p, _, _ in props}.values():
+                plans = [s for p, s, _ in props if p is path]
+                got = slow._long_collisions(ego, path, plans, per, fx_, fh_)
+                ref = [ref_long_collision(ego, path, s, per, fx_, fh_) for s in plans]
+                assert got.tolist() == ref
+                hits.update(ref)
+    assert hits == {True, False}

@@ -200,37 +200,45 @@ class DeliberativePlanner:
         return out
 
     def _long_collision(self, ego, path: Path, s: np.ndarray, per, fxy, fh) -> bool:
-        """At-fault-ish collision with the predicted agents over the whole 8 s (every 0.4 s).
+        """At-fault-ish collision with the predicted agents over the whole 8 s (every 0.4 s)."""
+        return bool(self._long_collisions(ego, path, [s], per, fxy, fh)[0])
 
-        Agents that cannot touch the ego box at any of those steps are left out of the overlap test (the
-        expert's :func:`~asscg.adapters.nuplan_like.planners.expert._may_touch`; the box parts of the agents are
-        prepared once per frame): the decision of testing them all."""
-        if per.n == 0:
-            return False
-        ks = np.arange(0, len(s), 2)
-        rear, h = path.at(s[ks])
+    def _long_collisions(self, ego, path: Path, plans: list, per, fxy, fh) -> np.ndarray:
+        """:meth:`_long_collision` of each planned ``s`` (arrays of one length) on ``path``, computed together.
+
+        Agents that cannot touch the ego box of any plan at any of the steps are left out of the overlap test
+        (the expert's :func:`~asscg.adapters.nuplan_like.planners.expert._may_touch`; the agents' box parts are
+        prepared once per frame), and the plans share one separating-axis test: the decisions of testing every
+        agent for each plan alone."""
+        n = len(plans)
+        out = np.zeros(n, bool)
+        if per.n == 0 or n == 0:
+            return out
+        ks = np.arange(0, len(plans[0]), 2)
+        rear, h = path.at(np.stack([s[ks] for s in plans]))  # [P, K', 2], [P, K']
         ca, sa = np.cos(h), np.sin(h)
         ctr = rear + ego.rear_axle_to_center * np.stack([ca, sa], -1)
         agents = self._long_agents(per, fxy, fh, ks)
         la, wa = np.asarray(ego.length, float) / 2, np.asarray(ego.width, float) / 2
-        dxy = agents.ax - ctr[None]
+        dxy = agents.ax[None] - ctr[:, None]  # [P, M, K', 2]
         rows = slice(None)
         if np.isfinite(ca).all() and np.isfinite(sa).all() and np.isfinite(la) and np.isfinite(wa):
-            rows = _may_touch(dxy[None], agents, max(float(la), float(wa)))
+            rows = _may_touch(dxy, agents, max(float(la), float(wa)))
             if rows.size == 0:
-                return False
-        over = overlap_from_parts(dxy[rows, :, 0], dxy[rows, :, 1], ca, sa, la, wa, agents.cb[rows],
-                                  agents.sb[rows], agents.lb[rows], agents.wb[rows])
-        if not over.any():
-            return False
+                return out
+            dxy = dxy[:, rows]
+        over = overlap_from_parts(dxy[..., 0], dxy[..., 1], ca[:, None], sa[:, None], la, wa, agents.cb[rows],
+                                  agents.sb[rows], agents.lb[rows], agents.wb[rows])  # [P, M', K']
         ax = agents.ax[rows]
-        mi, ki = np.nonzero(over)
-        for m_, k_ in zip(mi, ki):
-            rel = ax[m_, k_] - rear[k_]
-            ang = abs((np.arctan2(rel[1], rel[0]) - h[k_] + np.pi) % (2 * np.pi) - np.pi)
-            if ang < np.radians(120):
-                return True
-        return False
+        for p in np.flatnonzero(over.any(axis=(1, 2))).tolist():
+            mi, ki = np.nonzero(over[p])
+            for m_, k_ in zip(mi, ki):
+                rel = ax[m_, k_] - rear[p, k_]
+                ang = abs((np.arctan2(rel[1], rel[0]) - h[p, k_] + np.pi) % (2 * np.pi) - np.pi)
+                if ang < np.radians(120):
+                    out[p] = True
+                    break
+        return out
 
     def _long_agents(self, per, fxy, fh, ks: np.ndarray) -> "_LongAgents":
         key = (per, fxy, fh)
@@ -261,9 +269,11 @@ class DeliberativePlanner:
                 rolled.append((yields, f, s, v))
         scores = self._pdm._score_many(ego, [(path, s, v) for _, _, s, v in rolled], per, fxy, fh, speed, lane_pts,
                                        lane_hw)
+        safe = [j for j, sc in enumerate(scores) if sc[0] > 0]  # the long check only where the score is not 0
+        crash = dict(zip(safe, self._long_collisions(ego, path, [rolled[j][2] for j in safe], per, fxy, fh)))
         out = []
-        for (yields, f, s, v), (mult, ttc, slc, comf, _) in zip(rolled, scores):
-            if mult > 0 and self._long_collision(ego, path, s, per, fxy, fh):
+        for j, ((yields, f, s, v), (mult, ttc, slc, comf, _)) in enumerate(zip(rolled, scores)):
+            if mult > 0 and crash[j]:
                 mult = 0.0
             out.append((lane, off, f, yields, path, s, v, stop_s, mult, ttc, slc, comf, float(s[-1])))
         return out
