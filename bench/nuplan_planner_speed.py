@@ -103,8 +103,8 @@ class Timers:
 
 # (module, owner attribute or None for a module function, function, label): inclusive times, nested ones
 # included in their callers. Of the entries of one label the last one that exists in a version is timed (the new
-# code's speed envelope of the rollouts is _speed_envelope_list; its separating-axis test, for the planners and
-# the metrics alike, overlap_from_parts).
+# code's speed envelope of the rollouts is _speed_envelope_list; its proposal scores _score_many; its
+# separating-axis test, for the planners and the metrics alike, overlap_from_parts).
 TIMED = [
     ("planners.expert", "ExpertPlanner", "plan", "expert_plan_s"),
     ("fastslow.slow_planner", "DeliberativePlanner", "plan", "slow_plan_s"),
@@ -116,6 +116,7 @@ TIMED = [
     ("world.geometry", None, "route_path", "route_path_s"),
     ("world.geometry", "Path", "project_points", "project_points_s"),
     ("planners.expert", "ExpertPlanner", "_score", "score_s"),
+    ("planners.expert", "ExpertPlanner", "_score_many", "score_s"),
     ("planners.expert", "ExpertPlanner", "_occupancy", "occupancy_s"),
     ("metrics.geometry", None, "oriented_boxes_overlap", "boxes_overlap_s"),
     ("metrics.geometry", None, "overlap_from_parts", "boxes_overlap_s"),
