@@ -29,7 +29,7 @@ from .executor import Executor, make_executor
 from .gate import GateConfig, GateNetwork
 from .protocols import Scenario
 from .records import EpisodeArrays, EpisodeRecord
-from .report import aggregate, write_results
+from .report import aggregate, flag_collapse, write_results
 from .runtime import RuntimeConfig
 from .sampling import BehaviourConfig
 from .stages import RL_KEYS, SCHEDULE_KEYS, SFT_KEYS, StageBook
@@ -124,6 +124,8 @@ class EvalConfig:
         save_episodes: also write every evaluated episode's per-frame states to ``OUT/episodes/`` (suites that
             declare ``Capability.SAVE_EPISODE``, e.g. nuplan_like).
         also_splits: further splits the demo evaluates after ``split``, into ``results_<split>.json``.
+        note: one line printed under the results table and kept in ``results.json``'s meta (a quick preset says
+            there what its full preset reaches, and with which command).
     """
 
     split: str | None = None
@@ -136,6 +138,7 @@ class EvalConfig:
     max_per_type: int | None = None
     save_episodes: bool = False
     also_splits: tuple[str, ...] = ()
+    note: str = ""
 
 
 @dataclass
@@ -425,6 +428,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         for ep, task in zip(eps, tasks):
             ep.meta["train_seed"] = task.rollout
         rows.append(aggregate(row, eps, run.action_names, run.space.costly, learned=True))
+        flag_collapse(rows[-1], split)
     primary = next((r for r in reversed(rows) if r["policy"] in _LEARNED_PRIMARY), None)
     if primary is not None:
         matched_ratio = [primary["action_ratio"][n] for n in run.action_names]
@@ -452,9 +456,11 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
                               privileged=True))
     order = {name: i for i, name in enumerate(planners + policies + learned)}
     rows.sort(key=lambda r: order.get(r["policy"], len(order)))
-    results = {"benchmark": run.cfg.benchmark.name, "split": split, "rows": rows}
-    write_results(run.out / out_name, run.cfg.benchmark.name, split, rows,
-                  {"n_scenes": len(scenes), "train_seeds": list(run.cfg.train.seeds), "space": run.space.name})
+    meta = {"n_scenes": len(scenes), "train_seeds": list(run.cfg.train.seeds), "space": run.space.name}
+    if e.note:
+        meta["note"] = e.note
+    results = {"benchmark": run.cfg.benchmark.name, "split": split, "rows": rows, "meta": meta}
+    write_results(run.out / out_name, run.cfg.benchmark.name, split, rows, meta)
     return results
 
 

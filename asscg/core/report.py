@@ -4,11 +4,17 @@ A row (one policy on one split) has the fields ``policy, score, components, quer
 action_ratio, latency_ms_per_frame, per_type, n_scenes`` plus ``score_std`` and ``seeds`` for rows averaged
 over training seeds, ``gate_ms_per_frame``, ``slow_calls_per_scene``, ``n_failed`` and ``failures``.
 Timing fields (``*_ms_*``) are measured wall-clock times and differ between runs; every other field is a pure
-function of the seeds.
+function of the seeds. Learned rows also carry ``collapsed``: the action the gate applies on at least 99 % of the
+frames (``flag_collapse``, which also logs a warning), else None.
+
+Tables mark the best non-privileged row and the privileged ones and flag collapsed learned rows; the plot draws the
+Pareto front of the fixed schedules (``pareto_front``, ``fixed_front_rows``) under the other rows.
 """
 
 from __future__ import annotations
 
+import logging
+import re
 from collections import defaultdict
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
@@ -17,6 +23,8 @@ import numpy as np
 
 from .io import atomic_write_json
 from .records import EpisodeRecord
+
+log = logging.getLogger("asscg")
 
 TIMING_FIELDS = ("latency_ms_per_frame", "gate_ms_per_frame", "slow_ms_per_call")
 
@@ -93,21 +101,126 @@ def _fmt(v: Any, digits: int = 2) -> str:
     return str(v)
 
 
+#: A fixed query schedule row: the candidates of the fixed-stride Pareto front (``always`` is ``every_1``).
+_FIXED_SCHEDULE = re.compile(r"^(always|never|every_\d+)$")
+#: A learned row whose greedy gate applies one action on at least this share of frames has collapsed.
+COLLAPSE_SHARE = 0.99
+
+
+def _base_name(policy: str) -> str:
+    """A row name without the ``tag:`` prefix ``asscg compare`` adds."""
+    return policy.rsplit(":", 1)[-1]
+
+
+def is_fixed_schedule(policy: str) -> bool:
+    """``always``, ``never`` or ``every_K`` (also behind a ``compare`` tag such as ``run_a:every_3``)."""
+    return bool(_FIXED_SCHEDULE.match(_base_name(policy)))
+
+
+def pareto_front(points: Iterable[tuple[float, float]]) -> list[tuple[float, float]]:
+    """The upper-left envelope of ``(cost, score)`` points: those no other point beats on both axes.
+
+    A point is on the front when every point with lower or equal cost scores strictly less (for equal points only
+    one is kept). Non-finite points are ignored.
+
+    Returns:
+        The front sorted by cost ascending; its scores then strictly increase.
+    """
+    pts = sorted({(float(x), float(y)) for x, y in points if np.isfinite(x) and np.isfinite(y)},
+                 key=lambda p: (p[0], -p[1]))
+    front: list[tuple[float, float]] = []
+    for x, y in pts:
+        if not front or y > front[-1][1]:
+            front.append((x, y))
+    return front
+
+
+def fixed_front_rows(rows: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    """The fixed-schedule rows on the Pareto front of (query rate, score), by query rate ascending."""
+    fixed = [r for r in rows if is_fixed_schedule(r["policy"]) and not r.get("privileged")]
+    front = set(pareto_front((r["query_rate"], r["score"]) for r in fixed))
+    on = [r for r in fixed if (float(r["query_rate"]), float(r["score"])) in front]
+    seen, out = set(), []
+    for r in sorted(on, key=lambda r: (r["query_rate"], r["policy"])):
+        if (r["query_rate"], r["score"]) not in seen:
+            seen.add((r["query_rate"], r["score"]))
+            out.append(r)
+    return out
+
+
+def collapsed_action(row: Mapping[str, Any], share: float = COLLAPSE_SHARE) -> tuple[str, float] | None:
+    """``(action, share of frames)`` when one action takes at least ``share`` of the row's frames, else None.
+
+    Meant for learned rows: a gate that (nearly) always Queries, Caches or Drops has collapsed to a fixed
+    schedule (a known failure of offline PPO); fixed rows such as ``always`` do so by design."""
+    ratios = row.get("action_ratio") or {}
+    if not ratios:
+        return None
+    name, value = max(ratios.items(), key=lambda kv: kv[1])
+    return (name, float(value)) if value >= share else None
+
+
+def flag_collapse(row: dict[str, Any], split: str = "") -> str | None:
+    """Record in ``row["collapsed"]`` the action a learned row collapsed to (None when it did not) and log a
+    warning naming it; returns that action."""
+    hit = collapsed_action(row)
+    row["collapsed"] = None if hit is None else hit[0]
+    if hit is not None:
+        log.warning("%s%s has collapsed to one action: %s on %.1f %% of frames, a fixed schedule rather than a "
+                    "gate (offline RL can do this, PPO especially)", row["policy"], f" on {split}" if split else "",
+                    hit[0], 100 * hit[1])
+    return row["collapsed"]
+
+
+def best_row(rows: Sequence[Mapping[str, Any]]) -> Mapping[str, Any] | None:
+    """The non-privileged row with the highest score (privileged rows are upper bounds, not contenders)."""
+    fair = [r for r in rows if not r.get("privileged") and np.isfinite(r["score"])]
+    return max(fair, key=lambda r: r["score"]) if fair else None
+
+
+def row_notes(results: Mapping[str, Any]) -> dict[str, str]:
+    """A short note per row name: ``best``, ``privileged``, ``COLLAPSED: 100 % QUERY`` (learned rows only)."""
+    rows = results["rows"]
+    best = best_row(rows)
+    notes: dict[str, str] = {}
+    for r in rows:
+        parts = []
+        if best is not None and r["policy"] == best["policy"]:
+            parts.append("best")
+        if r.get("privileged"):
+            parts.append("privileged")
+        hit = collapsed_action(r) if r.get("learned") else None
+        if hit is not None:
+            parts.append(f"COLLAPSED: {100 * hit[1]:.0f} % {hit[0]}")
+        notes[r["policy"]] = ", ".join(parts)
+    return notes
+
+
 def results_table(results: Mapping[str, Any]):
-    """A ``rich`` table of a results dict: score, components, slow usage and latency, one row per policy."""
+    """A ``rich`` table of a results dict: score, components, slow usage and latency, one row per policy.
+
+    The best non-privileged row is bold, privileged rows carry ``*``, a learned row that collapsed to one action
+    is flagged in the ``note`` column; the caption adds ``meta.note`` (e.g. what the full preset reaches)."""
     from rich.table import Table
 
     rows = results["rows"]
     comp_names = sorted({k for r in rows for k in r["components"]})
+    notes = row_notes(results)
     table = Table(title=f"{results['benchmark']} / {results['split']}")
-    for col in ["policy", "score", *comp_names, "query %", "interval", "ms/frame"]:
-        table.add_column(col, justify="left" if col == "policy" else "right", overflow="fold")
+    for col in ["policy", "score", *comp_names, "query %", "interval", "ms/frame", "note"]:
+        table.add_column(col, justify="left" if col in ("policy", "note") else "right", overflow="fold")
     for r in rows:
         score = _fmt(r["score"]) + (f" ± {r['score_std']:.2f}" if r.get("score_std") else "")
         name = r["policy"] + (" *" if r.get("privileged") else "")
+        note = notes[r["policy"]]
+        style = "bold" if note.startswith("best") else ("red" if "COLLAPSED" in note else None)
         table.add_row(name, score, *[_fmt(r["components"].get(c), 3) for c in comp_names],
-                      _fmt(100 * r["query_rate"], 1), _fmt(r["avg_query_interval"]), _fmt(r["latency_ms_per_frame"]))
-    table.caption = "* privileged (upper bound)"
+                      _fmt(100 * r["query_rate"], 1), _fmt(r["avg_query_interval"]), _fmt(r["latency_ms_per_frame"]),
+                      note, style=style)
+    caption = ["* privileged (upper bound); best: the highest non-privileged score"]
+    if (results.get("meta") or {}).get("note"):
+        caption.append(results["meta"]["note"])
+    table.caption = "\n".join(caption)
     return table
 
 
@@ -138,39 +251,151 @@ def print_results(results: Mapping[str, Any], *, per_type: bool = False) -> None
 def markdown_table(results: Mapping[str, Any]) -> str:
     rows = results["rows"]
     comp_names = sorted({k for r in rows for k in r["components"]})
-    head = ["policy", "score", *comp_names, "query %", "avg interval", "ms/frame"]
+    notes = row_notes(results)
+    head = ["policy", "score", *comp_names, "query %", "avg interval", "ms/frame", "note"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         score = _fmt(r["score"]) + (f" ± {r['score_std']:.2f}" if r.get("score_std") else "")
+        note = notes[r["policy"]]
+        if note.startswith("best"):
+            score = f"**{score}**"
         cells = [r["policy"] + (" (privileged)" if r.get("privileged") else ""), score,
                  *[_fmt(r["components"].get(c), 3) for c in comp_names], _fmt(100 * r["query_rate"], 1),
-                 _fmt(r["avg_query_interval"]), _fmt(r["latency_ms_per_frame"])]
+                 _fmt(r["avg_query_interval"]), _fmt(r["latency_ms_per_frame"]), note]
         lines.append("| " + " | ".join(cells) + " |")
+    if (results.get("meta") or {}).get("note"):
+        lines += ["", results["meta"]["note"]]
     return "\n".join(lines)
 
 
-def plot_score_vs_compute(results: Mapping[str, Any], path: str | Path) -> Path:
-    """Score against slow usage (query rate) for every row, learned rows highlighted."""
+# -- the score-vs-compute picture ---------------------------------------------------------------------------
+
+_KINDS = {  # drawing order = legend order
+    "fixed": ({"marker": "o", "s": 36, "color": "tab:blue"}, "fixed schedule (every_K, always, never)"),
+    "other": ({"marker": "s", "s": 26, "color": "0.6"}, "other hand-written rows"),
+    "learned": ({"marker": "*", "s": 190, "color": "tab:red"}, "learned gate"),
+    "collapsed": ({"marker": "*", "s": 190, "facecolors": "none", "edgecolors": "tab:red", "linewidths": 1.2},
+                  "learned gate, collapsed to one action"),
+    "privileged": ({"marker": "^", "s": 60, "color": "black"}, "privileged (upper bound)"),
+}
+_LABEL_PRIORITY = {"learned": 0, "collapsed": 0, "privileged": 1, "fixed": 2, "other": 3}
+
+
+def _kind(row: Mapping[str, Any]) -> str:
+    if row.get("learned"):
+        return "collapsed" if collapsed_action(row) is not None else "learned"
+    if row.get("privileged"):
+        return "privileged"
+    return "fixed" if is_fixed_schedule(row["policy"]) else "other"
+
+
+def _overlap(a, b) -> float:
+    w = min(a.x1, b.x1) - max(a.x0, b.x0)
+    h = min(a.y1, b.y1) - max(a.y0, b.y0)
+    return w * h if w > 0 and h > 0 else 0.0
+
+
+def _place_labels(ax, items: Sequence[tuple[float, float, str, dict]], obstacles: list) -> list:
+    """Annotate ``(x, y, text, text_kwargs)`` items in order, each at the first of a ring of candidate offsets
+    whose box stays inside the axes and overlaps no marker, legend or earlier label (else the least-overlapping
+    candidate); labels moved away from their point get a thin leader line. Returns the annotations."""
+    from matplotlib.text import Text
+
+    renderer = ax.figure.canvas.get_renderer()
+    frame = ax.get_window_extent(renderer)
+    placed = list(obstacles)
+    dirs = [(1, 1), (1, -1), (-1, 1), (-1, -1), (1, 0), (-1, 0), (0, 1), (0, -1)]
+    candidates = [(r, cx, cy) for r in (5, 12, 20, 30, 42, 56) for cx, cy in dirs]
+    out = []
+    for x, y, text, kw in items:
+        best = None
+        for r, cx, cy in candidates:
+            ann = ax.annotate(text, (x, y), xytext=(r * cx, r * cy), textcoords="offset points", fontsize=7,
+                              ha={1: "left", -1: "right", 0: "center"}[cx], va={1: "bottom", -1: "top", 0: "center"}[cy],
+                              arrowprops=None if r <= 5 else {"arrowstyle": "-", "color": "0.6", "lw": 0.5,
+                                                              "shrinkA": 0, "shrinkB": 4},
+                              zorder=4, **kw)
+            ann.update_positions(renderer)  # an annotation's text lands at its offset only when laid out
+            box = Text.get_window_extent(ann, renderer).expanded(1.04, 1.15)
+            inside = frame.x0 <= box.x0 and box.x1 <= frame.x1 and frame.y0 <= box.y0 and box.y1 <= frame.y1
+            cost = sum(_overlap(box, o) for o in placed) + (0.0 if inside else 1e9)
+            if best is None or cost < best[0]:
+                if best is not None:
+                    best[1].remove()
+                best = (cost, ann, box)
+            else:
+                ann.remove()
+            if cost == 0.0:
+                break
+        placed.append(best[2])
+        out.append(best[1])
+    return out
+
+
+def score_vs_compute_figure(results: Mapping[str, Any]):
+    """The score-vs-slow-usage figure of a results dict: ``(figure, label annotations)``.
+
+    Fixed schedules (``every_K``, ``always``, ``never``) are blue dots with their Pareto front drawn as a staircase
+    (at each query rate the best fixed schedule using no more), learned gates red stars (hollow when collapsed to
+    one action), privileged rows black triangles, other hand-written rows grey squares; the best non-privileged
+    row's label is bold. Labels are placed so that none overlaps another, a marker or the legend."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.transforms import Bbox
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=120)
-    for r in results["rows"]:
-        x, y = 100 * r["query_rate"], r["score"]
-        style = {"marker": "*", "s": 140, "color": "tab:red"} if r.get("learned") else (
-            {"marker": "^", "s": 60, "color": "tab:gray"} if r.get("privileged") else
-            {"marker": "o", "s": 40, "color": "tab:blue"})
-        ax.scatter([x], [y], **style, zorder=3)
-        if r.get("score_std"):
-            ax.errorbar([x], [y], yerr=[r["score_std"]], color=style["color"], capsize=3, zorder=2)
-        ax.annotate(r["policy"], (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7)
-    ax.set_xlabel("slow usage [% of frames]")
+    rows = [r for r in results["rows"] if np.isfinite(r["score"])]
+    fig, ax = plt.subplots(figsize=(7.2, 4.8), dpi=120)
+    best = best_row(rows)
+    for kind, (style, label) in _KINDS.items():
+        members = [r for r in rows if _kind(r) == kind]
+        if not members:
+            continue
+        xs = [100 * r["query_rate"] for r in members]
+        ys = [r["score"] for r in members]
+        ax.scatter(xs, ys, **style, zorder=3, label=label)
+        for r, x, y in zip(members, xs, ys):
+            if r.get("score_std"):
+                ax.errorbar([x], [y], yerr=[r["score_std"]], color="tab:red" if r.get("learned") else "0.4",
+                            capsize=3, lw=0.8, zorder=2)
+    front = [(100 * r["query_rate"], r["score"]) for r in fixed_front_rows(rows)]
+    if front:
+        xs, ys = [p[0] for p in front], [p[1] for p in front]
+        xs.append(max(100.0, xs[-1]))
+        ys.append(ys[-1])
+        ax.step(xs, ys, where="post", color="tab:blue", alpha=0.55, lw=1.2, zorder=1,
+                label="Pareto front of the fixed schedules")
+    scores = [r["score"] for r in rows] or [0.0]
+    lo, hi = min(scores), max(scores)
+    pad = max(2.0, 0.08 * (hi - lo))
+    ax.set_xlim(-5, 105)
+    ax.set_ylim(lo - 2.5 * pad, hi + 1.5 * pad)
+    ax.set_xlabel("slow usage (query rate) [% of frames]")
     ax.set_ylabel("score")
-    ax.set_title(f"{results['benchmark']} / {results['split']}: score vs compute")
+    ax.set_title(f"{results['benchmark']} / {results['split']}: score vs slow usage")
     ax.grid(alpha=0.3)
+    legend = ax.legend(loc="lower right", fontsize=7, framealpha=0.9) if rows else None
     fig.tight_layout()
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    obstacles = [legend.get_window_extent(renderer)] if legend is not None else []
+    for r in rows:
+        px, py = ax.transData.transform((100 * r["query_rate"], r["score"]))
+        half = 0.5 * np.sqrt(_KINDS[_kind(r)][0]["s"]) * fig.dpi / 72.0
+        obstacles.append(Bbox.from_extents(px - half, py - half, px + half, py + half))
+    order = sorted(rows, key=lambda r: (_LABEL_PRIORITY[_kind(r)], -r["score"]))
+    items = [(100 * r["query_rate"], r["score"], r["policy"],
+              {"fontweight": "bold"} if best is not None and r["policy"] == best["policy"] else {}) for r in order]
+    labels = _place_labels(ax, items, obstacles)
+    return fig, labels
+
+
+def plot_score_vs_compute(results: Mapping[str, Any], path: str | Path) -> Path:
+    """Write ``score_vs_compute_figure(results)`` to ``path`` (PNG)."""
+    import matplotlib.pyplot as plt
+
+    fig, _ = score_vs_compute_figure(results)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)

@@ -1,0 +1,110 @@
+"""Report helpers: the fixed-schedule Pareto front, collapse detection, table marks and the plot's labels."""
+
+import math
+
+import pytest
+
+from asscg.core.report import (
+    collapsed_action,
+    fixed_front_rows,
+    flag_collapse,
+    is_fixed_schedule,
+    markdown_table,
+    pareto_front,
+    plot_score_vs_compute,
+    score_vs_compute_figure,
+)
+
+
+def test_pareto_front_is_the_upper_left_envelope():
+    points = [(100.0, 78.6), (0.0, 50.0), (34.0, 80.1), (20.0, 76.2), (10.0, 65.2), (5.0, 40.0),
+              (50.0, 80.1), (34.0, 79.0), (2.0, 50.0), (20.0, 76.2)]
+    # (5, 40) and (2, 50) cost more than never for no more score; (34, 79) loses to (34, 80.1) at equal cost;
+    # (50, 80.1) ties every_3's score at a higher cost; always scores below every_3; the duplicate counts once.
+    assert pareto_front(points) == [(0.0, 50.0), (10.0, 65.2), (20.0, 76.2), (34.0, 80.1)]
+
+
+def test_pareto_front_edge_cases():
+    assert pareto_front([]) == []
+    assert pareto_front([(3.0, 1.0)]) == [(3.0, 1.0)]
+    assert pareto_front([(1.0, math.nan), (2.0, 5.0), (math.inf, 9.0)]) == [(2.0, 5.0)]
+    # strictly better with every extra unit of cost: all on the front, sorted by cost
+    assert pareto_front([(3.0, 3.0), (1.0, 1.0), (2.0, 2.0)]) == [(1.0, 1.0), (2.0, 2.0), (3.0, 3.0)]
+    # one point better and cheaper than all others
+    assert pareto_front([(5.0, 1.0), (0.0, 9.0), (9.0, 8.0)]) == [(0.0, 9.0)]
+
+
+def _row(policy, score, q, **kw):
+    ratio = kw.pop("ratio", {"QUERY": q, "CACHE": 1 - q, "DROP": 0.0})
+    return {"policy": policy, "score": score, "query_rate": q, "action_ratio": ratio, "components": {},
+            "avg_query_interval": None if q == 0 else 1 / q, "latency_ms_per_frame": 1.0, "per_type": {}, **kw}
+
+
+ROWS = [
+    _row("always", 77.4, 1.0), _row("every_3", 79.4, 0.34), _row("every_5", 75.2, 0.2),
+    _row("every_10", 66.0, 0.1), _row("never", 50.0, 0.0, ratio={"QUERY": 0.0, "CACHE": 0.0, "DROP": 1.0}),
+    _row("random_matched", 78.3, 0.4), _row("first_then_cache", 40.0, 0.01),
+    _row("sft", 78.3, 0.88, learned=True), _row("sft_ppo", 77.4, 1.0, learned=True),
+    _row("sft_grpo", 82.0, 0.42, learned=True, score_std=0.5), _row("optimum", 91.8, 0.3, privileged=True),
+]
+
+
+def test_fixed_front_rows_take_only_fixed_schedules():
+    assert [r["policy"] for r in fixed_front_rows(ROWS)] == ["never", "every_10", "every_5", "every_3"]
+    assert is_fixed_schedule("run_a:every_3") and is_fixed_schedule("always")
+    assert not is_fixed_schedule("random_matched") and not is_fixed_schedule("every_x")
+
+
+def test_collapse_is_one_action_on_nearly_every_frame():
+    assert collapsed_action(_row("g", 1.0, 1.0)) == ("QUERY", 1.0)
+    assert collapsed_action(_row("g", 1.0, 0.995)) == ("QUERY", 0.995)
+    assert collapsed_action(_row("g", 1.0, 0.98)) is None
+    assert collapsed_action(_row("g", 1.0, 0.0, ratio={"QUERY": 0.0, "CACHE": 0.0, "DROP": 1.0})) == ("DROP", 1.0)
+
+
+def test_collapse_is_flagged_in_the_row_and_logged(caplog):
+    row = _row("sft_ppo", 77.4, 1.0, learned=True)
+    with caplog.at_level("WARNING", logger="asscg"):
+        assert flag_collapse(row, "test") == "QUERY"
+    assert row["collapsed"] == "QUERY"
+    assert "sft_ppo on test has collapsed to one action: QUERY on 100.0 % of frames" in caplog.text
+    ok = _row("sft_grpo", 82.0, 0.42, learned=True)
+    assert flag_collapse(ok) is None and ok["collapsed"] is None
+
+
+def test_table_marks_best_privileged_and_collapse():
+    md = markdown_table({"benchmark": "b", "split": "test", "rows": ROWS,
+                         "meta": {"note": "The full preset reaches 87.85."}})
+    lines = {line.split(" | ")[0].lstrip("| "): line for line in md.splitlines() if line.startswith("| ")}
+    assert "**82.00 ± 0.50**" in lines["sft_grpo"] and lines["sft_grpo"].rstrip(" |").endswith("best")
+    assert "privileged" in lines["optimum (privileged)"] and "best" not in lines["optimum (privileged)"]
+    assert "COLLAPSED: 100 % QUERY" in lines["sft_ppo"]
+    assert "COLLAPSED" not in lines["always"] and "COLLAPSED" not in lines["sft"]
+    assert md.splitlines()[-1] == "The full preset reaches 87.85."
+
+
+def test_plot_labels_do_not_overlap(tmp_path):
+    from matplotlib.text import Text
+
+    crowded = ROWS + [_row(f"every_{k}", 79.0 + 0.1 * k, 0.3 + 0.005 * k) for k in range(6, 12)]
+    results = {"benchmark": "b", "split": "test", "rows": crowded}
+    fig, labels = score_vs_compute_figure(results)
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    boxes = [Text.get_window_extent(t, renderer) for t in labels]
+    frame = fig.axes[0].get_window_extent(renderer)
+    assert sorted(t.get_text() for t in labels) == sorted(r["policy"] for r in crowded)
+    for i, a in enumerate(boxes):
+        assert frame.x0 <= a.x0 and a.x1 <= frame.x1 and frame.y0 <= a.y0 and a.y1 <= frame.y1, labels[i].get_text()
+        for j in range(i + 1, len(boxes)):
+            assert not a.overlaps(boxes[j]), (labels[i].get_text(), labels[j].get_text())
+    legend = [t for t in fig.axes[0].get_legend().get_texts()]
+    assert any("Pareto front" in t.get_text() for t in legend)
+    assert any("privileged" in t.get_text() for t in legend) and any("collapsed" in t.get_text() for t in legend)
+    path = plot_score_vs_compute(results, tmp_path / "p.png")
+    assert path.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("rows", [[], [_row("never", float("nan"), 0.0)]])
+def test_plot_of_empty_or_nan_rows_still_writes(tmp_path, rows):
+    assert plot_score_vs_compute({"benchmark": "b", "split": "s", "rows": rows}, tmp_path / "e.png").exists()
