@@ -41,6 +41,21 @@ def test_demo_writes_every_row(tiny_run):
     assert (tiny_run / "config.yaml").exists() and (tiny_run / "score_vs_compute.png").exists()
 
 
+def test_demo_table_and_compare_picture(tiny_run, tmp_path):
+    res = json.loads((tiny_run / "results.json").read_text())
+    note = res["meta"]["note"]  # the quick preset says what its full preset reaches, with the command
+    assert "configs/synthetic/full.yaml" in note
+    md = (tiny_run / "results.md").read_text()
+    assert md.rstrip().endswith(note) and "(privileged)" in md and md.count("| best") == 1
+    for r in res["rows"]:
+        assert ("collapsed" in r) == bool(r.get("learned"))
+    out = tmp_path / "cmp"
+    assert cli("compare", str(tiny_run / "results.json"), "--out", str(out), "--rows", "always,every_5,never,sft_grpo") == 0
+    assert (out / "score_vs_compute.png").stat().st_size > 10_000
+    assert {r["policy"] for r in json.loads((out / "compare.json").read_text())["rows"]} == {
+        "always", "every_5", "never", "sft_grpo"}
+
+
 def test_rerun_resumes_without_recomputing(tiny_run):
     ckpt = tiny_run / "models" / "sft_grpo_seed0.safetensors"
     mtime = ckpt.stat().st_mtime_ns

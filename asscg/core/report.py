@@ -201,6 +201,7 @@ def results_table(results: Mapping[str, Any]):
 
     The best non-privileged row is bold, privileged rows carry ``*``, a learned row that collapsed to one action
     is flagged in the ``note`` column; the caption adds ``meta.note`` (e.g. what the full preset reaches)."""
+    from rich.markup import escape
     from rich.table import Table
 
     rows = results["rows"]
@@ -211,7 +212,7 @@ def results_table(results: Mapping[str, Any]):
         table.add_column(col, justify="left" if col in ("policy", "note") else "right", overflow="fold")
     for r in rows:
         score = _fmt(r["score"]) + (f" ± {r['score_std']:.2f}" if r.get("score_std") else "")
-        name = r["policy"] + (" *" if r.get("privileged") else "")
+        name = escape(r["policy"]) + (" *" if r.get("privileged") else "")
         note = notes[r["policy"]]
         style = "bold" if note.startswith("best") else ("red" if "COLLAPSED" in note else None)
         table.add_row(name, score, *[_fmt(r["components"].get(c), 3) for c in comp_names],
@@ -220,7 +221,8 @@ def results_table(results: Mapping[str, Any]):
     caption = ["* privileged (upper bound); best: the highest non-privileged score"]
     if (results.get("meta") or {}).get("note"):
         caption.append(results["meta"]["note"])
-    table.caption = "\n".join(caption)
+    table.caption = escape("\n".join(caption))  # plain text: "[grpo]" is no markup tag
+    table.caption_justify = "left"
     return table
 
 

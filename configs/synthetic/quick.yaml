@@ -14,4 +14,9 @@ rl: {gamma: 1.0, lr: 0.001, epochs: 5, batch_episodes: 24}
 behaviour: {eps_low: 0.05, eps_high: 0.2}
 collect: {rollouts: 4}
 train: {seeds: [0], algos: [grpo, ppo], rounds: 2}
-eval: {random_seeds: 1}
+eval:
+  random_seeds: 1
+  note: >-
+    Full preset (48 training scenes, 12 GRPO rounds, 3 seeds, 80 test scenes; 37 min on 2 cores; measured before
+    contract v2): SFT+GRPO 87.85 ± 0.75 at 39.6 % queries, best fixed stride 80.06, optimum 91.87 --
+    asscg demo --benchmark synthetic --config configs/synthetic/full.yaml --out runs/synthetic_full train.algos=[grpo]
