@@ -252,33 +252,35 @@ class SyntheticBenchmark:
         v_age[EMPTY] = 0.0
         Q = np.full((T, T + 1, 2, 2, 2, 3), -np.inf)
         V_next = np.zeros((T + 1, 2, 2, 2))  # V_{t+1}[a, ok, u, g]
+        held = ages[:EMPTY]  # buffer ages with guidance held (vectorised over them; same arithmetic, same order)
+        age_next = np.minimum(held + 1, T - 1)
+        reuse = held if max_reuse_age is None else held[held <= max_reuse_age]
         for t in range(T - 1, -1, -1):
             # E over the next frame's glitch (Markov in g) and jump (kills validity) of V_{t+1}.
-            def expect(age_next: int, ok_next: int, u_next: int, g_now: int) -> float:
+            def expect(age_next, ok_next: int, u_next: int, g_now: int):
                 pg_next = stay if g_now else pg
                 total = 0.0
                 for g2, pr_g in ((1, pg_next), (0, 1.0 - pg_next)):
                     if ok_next:
-                        total += pr_g * ((1 - pj) * V_next[age_next, 1, u_next, g2] + pj * V_next[age_next, 0, u_next, g2])
+                        total = total + pr_g * ((1 - pj) * V_next[age_next, 1, u_next, g2] +
+                                                pj * V_next[age_next, 0, u_next, g2])
                     else:
-                        total += pr_g * V_next[age_next, 0, u_next, g2]
+                        total = total + pr_g * V_next[age_next, 0, u_next, g2]
                 return total
 
-            for a in range(T + 1):
-                for ok in (0, 1):
-                    if a == EMPTY and ok:
-                        continue
-                    for u in (0, 1):
-                        for g in (0, 1):
-                            switch = c if t > 0 else 0.0
-                            nxt = min(1, T)  # age after a query: 1 at the next frame
-                            Q[t, a, ok, u, g, QCD.QUERY] = (1.0 - g) - switch + expect(nxt, 1 - g, 1, g)
-                            if a != EMPTY and (max_reuse_age is None or a <= max_reuse_age):
-                                Q[t, a, ok, u, g, QCD.CACHE] = ok * v_age[a] - (c if u == 0 and t > 0 else 0.0) + \
-                                    expect(min(a + 1, T - 1), ok, 1, g)
-                            if a != EMPTY:
-                                Q[t, a, ok, u, g, QCD.DROP] = p.drop_value - (c if u == 1 and t > 0 else 0.0) + \
-                                    expect(min(a + 1, T - 1), ok, 0, g)
+            for ok in (0, 1):
+                for u in (0, 1):
+                    for g in (0, 1):
+                        switch = c if t > 0 else 0.0
+                        nxt = min(1, T)  # age after a query: 1 at the next frame
+                        q = (1.0 - g) - switch + expect(nxt, 1 - g, 1, g)
+                        Q[t, :EMPTY, ok, u, g, QCD.QUERY] = q
+                        if not ok:  # an empty buffer is never valid
+                            Q[t, EMPTY, ok, u, g, QCD.QUERY] = q
+                        Q[t, reuse, ok, u, g, QCD.CACHE] = (ok * v_age[reuse] - (c if u == 0 and t > 0 else 0.0)
+                                                            + expect(age_next[reuse], ok, 1, g))
+                        Q[t, :EMPTY, ok, u, g, QCD.DROP] = (p.drop_value - (c if u == 1 and t > 0 else 0.0)
+                                                            + expect(age_next, ok, 0, g))
             V_next = Q[t].max(axis=-1)
             V_next[~np.isfinite(V_next)] = 0.0
         self._q_cache[key] = Q

@@ -42,6 +42,50 @@ def test_deterministic_world_optimum_is_exact(suite):
         del mod.SCENARIO_TYPES["still"]
 
 
+def _scalar_q_tables(bench, kp, max_reuse_age):
+    """The backward induction one state at a time (the vectorised ``q_tables`` must reproduce it bit for bit)."""
+    p, T = bench.params, bench.n_frames
+    pj, pg, stay, c = kp["p_jump"], kp["p_glitch"], p.glitch_stay, p.switch_cost
+    EMPTY = T
+    v_age = np.clip(1.0 - np.arange(T + 1) / kp["decay_frames"], 0.0, 1.0)
+    v_age[EMPTY] = 0.0
+    Q = np.full((T, T + 1, 2, 2, 2, 3), -np.inf)
+    V = np.zeros((T + 1, 2, 2, 2))
+    for t in range(T - 1, -1, -1):
+        def expect(a2, ok2, u2, g):
+            pg2 = stay if g else pg
+            total = 0.0
+            for g2, pr in ((1, pg2), (0, 1.0 - pg2)):
+                total += pr * (((1 - pj) * V[a2, 1, u2, g2] + pj * V[a2, 0, u2, g2]) if ok2 else V[a2, 0, u2, g2])
+            return total
+
+        for a in range(T + 1):
+            for ok in (0, 1):
+                if a == EMPTY and ok:
+                    continue
+                for u in (0, 1):
+                    for g in (0, 1):
+                        Q[t, a, ok, u, g, QCD.QUERY] = (1.0 - g) - (c if t > 0 else 0.0) + expect(1, 1 - g, 1, g)
+                        if a != EMPTY and (max_reuse_age is None or a <= max_reuse_age):
+                            Q[t, a, ok, u, g, QCD.CACHE] = ok * v_age[a] - (c if u == 0 and t > 0 else 0.0) + \
+                                expect(min(a + 1, T - 1), ok, 1, g)
+                        if a != EMPTY:
+                            Q[t, a, ok, u, g, QCD.DROP] = p.drop_value - (c if u == 1 and t > 0 else 0.0) + \
+                                expect(min(a + 1, T - 1), ok, 0, g)
+        V = Q[t].max(axis=-1)
+        V[~np.isfinite(V)] = 0.0
+    return Q
+
+
+def test_vectorised_q_tables_equal_the_scalar_induction(suite):
+    mod = _mod(suite)
+    for kind in ("volatile", "glitchy"):
+        for limit in (None, 7):
+            bench = suite.benchmark
+            bench._q_cache.pop((kind, limit), None)
+            assert np.array_equal(bench.q_tables(kind, limit), _scalar_q_tables(bench, mod.SCENARIO_TYPES[kind], limit))
+
+
 def test_optimum_matches_its_expectation_and_beats_fixed_strides(suite):
     scenes = suite.benchmark.scenarios("test")
     opt = np.mean([run_episode(suite.benchmark, suite.adapter, suite.optimum(), s).score
