@@ -196,58 +196,211 @@ def row_notes(results: Mapping[str, Any]) -> dict[str, str]:
     return notes
 
 
-def results_table(results: Mapping[str, Any]):
-    """A ``rich`` table of a results dict: score, components, slow usage and latency, one row per policy.
+#: The width ``print_results`` lays tables out for (a terminal of 100 columns, issue 18).
+TABLE_WIDTH = 100
 
-    The best non-privileged row is bold, privileged rows carry ``*``, a learned row that collapsed to one action
-    is flagged in the ``note`` column; the caption adds ``meta.note`` (e.g. what the full preset reaches)."""
-    from rich.markup import escape
-    from rich.table import Table
 
+def abbreviations(names: Sequence[str], keep: int = 6) -> dict[str, str]:
+    """A short, unique header per name: names of at most ``keep`` characters stay, longer ones become the
+    initials of their words (``background_collisions`` -> ``BC``, ``time_to_collision_within_bound`` -> ``TTCWB``),
+    with a digit appended on a clash."""
+    out: dict[str, str] = {n: n for n in names if len(n) <= keep}
+    used = set(out.values())
+    for n in names:
+        if n in out:
+            continue
+        words = [w for w in re.split(r"[^0-9A-Za-z]+", n) if w]
+        base = "".join(w[0] for w in words).upper() or n[:keep]
+        short, k = base, 2
+        while short in used:
+            short, k = f"{base}{k}", k + 1
+        out[n] = short
+        used.add(short)
+    return out
+
+
+def _table_width(widths: Sequence[int]) -> int:
+    """Rendered width of a rich table (heavy-head box, padding 1) whose columns hold ``widths`` characters."""
+    return 1 + sum(w + 3 for w in widths)
+
+
+def _results_cells(results: Mapping[str, Any]):
     rows = results["rows"]
     comp_names = sorted({k for r in rows for k in r["components"]})
     notes = row_notes(results)
-    table = Table(title=f"{results['benchmark']} / {results['split']}")
-    for col in ["policy", "score", *comp_names, "query %", "interval", "ms/frame", "note"]:
-        table.add_column(col, justify="left" if col in ("policy", "note") else "right", overflow="fold")
+    body = []
     for r in rows:
         score = _fmt(r["score"]) + (f" ± {r['score_std']:.2f}" if r.get("score_std") else "")
-        name = escape(r["policy"]) + (" *" if r.get("privileged") else "")
         note = notes[r["policy"]]
         style = "bold" if note.startswith("best") else ("red" if "COLLAPSED" in note else None)
-        table.add_row(name, score, *[_fmt(r["components"].get(c), 3) for c in comp_names],
-                      _fmt(100 * r["query_rate"], 1), _fmt(r["avg_query_interval"]), _fmt(r["latency_ms_per_frame"]),
-                      note, style=style)
-    caption = ["* privileged (upper bound); best: the highest non-privileged score"]
+        cells = {"policy": r["policy"] + (" *" if r.get("privileged") else ""), "score": score,
+                 **{f"c:{c}": _fmt(r["components"].get(c), 3) for c in comp_names},
+                 "query %": _fmt(100 * r["query_rate"], 1), "interval": _fmt(r["avg_query_interval"]),
+                 "ms/frame": _fmt(r["latency_ms_per_frame"]), "note": note}
+        body.append((cells, style))
+    return comp_names, body
+
+
+def results_tables(results: Mapping[str, Any], width: int = TABLE_WIDTH) -> tuple[list, list[str], dict[str, str]]:
+    """The results as ``(title, rich table)`` pairs that fit ``width`` columns, the lines to print under them and
+    the key of the abbreviated headers (abbreviation -> component).
+
+    One table of score, components, slow usage and latency, one row per policy, when it fits. Otherwise the
+    component headers longer than their values are abbreviated (``abbreviations``; the key is printed under the
+    tables), and if the table is still too wide the components that do not fit go to continuation tables that
+    repeat the policy column; the note column wraps at spaces as a last resort. The best non-privileged row is
+    bold, privileged rows carry ``*``, a learned row that collapsed to one action is flagged in the note column;
+    the lines under the tables explain the marks, give the key and ``meta.note`` (e.g. what the full preset
+    reaches)."""
+    from rich.markup import escape
+    from rich.table import Table
+
+    comp_names, body = _results_cells(results)
+    fixed_head = ["policy", "score"]
+    fixed_tail = ["query %", "interval", "ms/frame", "note"]
+    comp_keys = [f"c:{c}" for c in comp_names]
+
+    def natural(key: str, header: str) -> int:
+        return max([len(header)] + [len(cells[key]) for cells, _ in body])
+
+    def min_note() -> int:  # the note column may wrap at spaces
+        return max([len("note")] + [len(w) for cells, _ in body for w in cells["note"].split()])
+
+    headers = {k: k for k in fixed_head + fixed_tail} | {f"c:{c}": c for c in comp_names}
+    key: dict[str, str] = {}
+
+    def fits(keys: Sequence[str], note_min: bool = False) -> bool:
+        widths = [min_note() if (k == "note" and note_min) else natural(k, headers[k]) for k in keys]
+        return _table_width(widths) <= width
+
+    all_keys = fixed_head + comp_keys + fixed_tail
+    if not fits(all_keys):
+        short = abbreviations(comp_names)
+        for c in comp_names:
+            if short[c] != c and len(c) > max(len(cells[f"c:{c}"]) for cells, _ in body):
+                headers[f"c:{c}"] = short[c]
+                key[short[c]] = c
+    groups: list[list[str]] = []
+    first = list(fixed_head)
+    rest = list(comp_keys)
+    while rest and fits(first + [rest[0]] + fixed_tail, note_min=True):
+        first.append(rest.pop(0))
+    groups.append(first + fixed_tail)
+    while rest:
+        group = ["policy", rest.pop(0)]
+        while rest and fits(group + [rest[0]]):
+            group.append(rest.pop(0))
+        groups.append(group)
+    tables = []
+    title = f"{results['benchmark']} / {results['split']}"
+    for i, keys in enumerate(groups):
+        widths = {k: natural(k, headers[k]) for k in keys}
+        if "note" in widths and _table_width(list(widths.values())) > width:
+            widths["note"] = max(min_note(), width - _table_width([w for k, w in widths.items() if k != "note"]) - 3)
+        table = Table()
+        for k in keys:
+            table.add_column(escape(headers[k]), justify="left" if k in ("policy", "note") else "right",
+                             width=widths[k], no_wrap=k != "note", overflow="fold")
+        for cells, style in body:
+            table.add_row(*[escape(cells[k]) for k in keys], style=style)
+        tables.append((title if i == 0 else f"{title} (continued)", table))
+    lines = ["* privileged (upper bound); best: the highest non-privileged score"]
+    if key:
+        lines.append("key: " + ", ".join(f"{a} = {n}" for a, n in key.items()))
     if (results.get("meta") or {}).get("note"):
-        caption.append(results["meta"]["note"])
-    table.caption = escape("\n".join(caption))  # plain text: "[grpo]" is no markup tag
+        lines.append(results["meta"]["note"])
+    return tables, lines, key
+
+
+def results_table(results: Mapping[str, Any]):
+    """The results as one ``rich`` table at any width, the marks' legend and ``meta.note`` in its caption
+    (``print_results`` lays them out for a terminal instead: ``results_tables``)."""
+    from rich.markup import escape
+
+    tables, lines, _ = results_tables(results, width=10**6)
+    title, table = tables[0]
+    table.title = escape(title)
+    table.caption = escape("\n".join(lines))  # plain text: "[grpo]" is no markup tag
     table.caption_justify = "left"
     return table
 
 
-def per_type_table(results: Mapping[str, Any]):
-    """Scenario types as rows, policies as columns (the shape of the paper's per-type tables)."""
+def per_type_tables(results: Mapping[str, Any], width: int = TABLE_WIDTH) -> list:
+    """Scenario types as rows, policies as columns (the shape of the paper's per-type tables), as ``(title, rich
+    table)`` pairs: as many tables as ``width`` needs, each repeating the type column."""
+    from rich.markup import escape
     from rich.table import Table
 
     rows = results["rows"]
     types = sorted({k for r in rows for k in r["per_type"]})
-    table = Table(title=f"{results['benchmark']} / {results['split']}: score per scenario type")
-    table.add_column("type")
-    for r in rows:
-        table.add_column(r["policy"], justify="right", overflow="fold")
-    for t in types:
-        table.add_row(t, *[_fmt(r["per_type"].get(t), 1) for r in rows])
+    cells = [[_fmt(r["per_type"].get(t), 1) for t in types] for r in rows]
+    type_w = max([len("type")] + [len(t) for t in types])
+    most = max(5, width - _table_width([type_w]) - 3)  # a policy name wraps only when one column cannot hold it
+    col_w = [min(most, max([len(r["policy"])] + [len(c) for c in col])) for r, col in zip(rows, cells)]
+    groups: list[list[int]] = []
+    for i in range(len(rows)):
+        if groups and _table_width([type_w] + [col_w[j] for j in groups[-1]] + [col_w[i]]) <= width:
+            groups[-1].append(i)
+        else:
+            groups.append([i])
+    title = f"{results['benchmark']} / {results['split']}: score per scenario type"
+    tables = []
+    for g, idx in enumerate(groups):
+        table = Table()
+        table.add_column("type", width=type_w, no_wrap=True)
+        for i in idx:
+            table.add_column(escape(rows[i]["policy"]), justify="right", width=col_w[i], overflow="fold")
+        for t_i, t in enumerate(types):
+            table.add_row(escape(t), *[cells[i][t_i] for i in idx])
+        tables.append((title if g == 0 else f"{title} (continued)", table))
+    return tables
+
+
+def per_type_table(results: Mapping[str, Any]):
+    """Scenario types as rows, policies as columns, as one table at any width."""
+    from rich.markup import escape
+
+    title, table = per_type_tables(results, width=10**6)[0]
+    table.title = escape(title)
     return table
 
 
-def print_results(results: Mapping[str, Any], *, per_type: bool = False) -> None:
-    from rich.console import Console
+def _pack(words: Sequence[str], width: int, sep: str = ", ") -> list[str]:
+    """``words`` joined by ``sep`` into lines of at most ``width`` characters, never breaking inside one."""
+    lines: list[str] = []
+    for w in words:
+        if lines and len(lines[-1]) + len(sep) + len(w) <= width:
+            lines[-1] += sep + w
+        else:
+            if lines:
+                lines[-1] += sep.rstrip()
+            lines.append(w)
+    return lines
 
-    console = Console(width=max(160, 12 * len(results["rows"]) + 40))
-    console.print(results_table(results))
+
+def print_results(results: Mapping[str, Any], *, per_type: bool = False, width: int = TABLE_WIDTH,
+                  file: Any = None) -> None:
+    """Print the results tables laid out for ``width`` columns (to ``file``, default stdout): titles, tables,
+    then the marks' legend, the key of abbreviated headers (never broken inside an entry) and ``meta.note``."""
+    from rich.console import Console
+    from rich.text import Text
+
+    console = Console(width=width, file=file)
+    tables, lines, key = results_tables(results, width)
+    for title, table in tables:
+        console.print(Text(title, style="italic"))
+        console.print(table)
+    for line in lines:
+        if key and line.startswith("key: "):
+            packed = _pack([f"{a} = {n}" for a, n in key.items()], width - len("key: "))
+            for j, part in enumerate(packed):
+                console.print(Text(("key: " if j == 0 else "     ") + part))
+            continue
+        console.print(Text(line))  # plain text, wrapped at the console width
     if per_type:
-        console.print(per_type_table(results))
+        for title, table in per_type_tables(results, width):
+            console.print(Text(title, style="italic"))
+            console.print(table)
 
 
 def markdown_table(results: Mapping[str, Any]) -> str:

@@ -9,9 +9,11 @@ from asscg.core.report import (
     fixed_front_rows,
     flag_collapse,
     is_fixed_schedule,
+    abbreviations,
     markdown_table,
     pareto_front,
     plot_score_vs_compute,
+    print_results,
     score_vs_compute_figure,
 )
 
@@ -81,6 +83,55 @@ def test_table_marks_best_privileged_and_collapse():
     assert "COLLAPSED: 100 % QUERY" in lines["sft_ppo"]
     assert "COLLAPSED" not in lines["always"] and "COLLAPSED" not in lines["sft"]
     assert md.splitlines()[-1] == "The full preset reaches 87.85."
+
+
+NUPLAN_COMPONENTS = ("no_ego_at_fault_collisions", "drivable_area_compliance", "driving_direction_compliance",
+                     "ego_is_making_progress", "ego_progress_along_expert_route", "time_to_collision_within_bound",
+                     "speed_limit_compliance", "ego_is_comfortable", "red_light_compliance", "background_collisions")
+
+
+def _render(results, width=100, per_type=True) -> str:
+    import io
+
+    buf = io.StringIO()
+    print_results(results, per_type=per_type, width=width, file=buf)
+    return buf.getvalue()
+
+
+def test_wide_table_fits_100_columns_with_a_key():
+    comps = {c: 0.875 for c in NUPLAN_COMPONENTS} | {"background_collisions": 12.0}
+    types = {f"type_{i:02d}_{'x' * i}": 80.0 + i for i in range(8)}
+    rows = [dict(r, components=comps, per_type=types, policy=f"run_a:{r['policy']}") for r in ROWS]
+    rows[-3] = dict(rows[-3], score_std=12.345)  # sft_ppo: collapsed, a long score and note
+    results = {"benchmark": "nuplan_like", "split": "hard20", "rows": rows,
+               "meta": {"note": "A long note that wraps at the console width: " + "word " * 40}}
+    text = _render(results)
+    lines = text.splitlines()
+    assert max(len(line) for line in lines) <= 100
+    short = abbreviations(NUPLAN_COMPONENTS)
+    key = next(line for line in lines if line.startswith("key: "))
+    key_text = " ".join(lines[lines.index(key):])  # the key may go on over further lines
+    for name in NUPLAN_COMPONENTS:
+        assert f"{short[name]} = {name}" in key_text, name
+        assert short[name] in text.split("key: ")[0], name  # every abbreviation heads a column
+    assert "backgrou" not in text.replace("background_collisions", "")  # no header chopped mid-word
+    assert short["background_collisions"] == "BC" and short["time_to_collision_within_bound"] == "TTCWB"
+    for r in rows:  # every policy name whole, in every table
+        assert text.count(r["policy"]) >= 2, r["policy"]
+    assert "COLLAPSED:" in text and "(continued)" in text
+
+
+def test_narrow_table_keeps_full_headers():
+    rows = [dict(r, components={"value": 0.8, "switch_rate": 0.1, "stale_rate": 0.05}) for r in ROWS[:5]]
+    text = _render({"benchmark": "synthetic", "split": "test", "rows": rows}, per_type=False)
+    assert max(len(line) for line in text.splitlines()) <= 100
+    assert "switch_rate" in text and "key: " not in text and "(continued)" not in text
+
+
+def test_abbreviations_are_unique():
+    short = abbreviations(["speed", "stale_rate", "switch_rate", "s_r", "value"])
+    assert short["speed"] == "speed" and short["value"] == "value"
+    assert len(set(short.values())) == 5 and short["stale_rate"] == "SR"
 
 
 def test_plot_labels_do_not_overlap(tmp_path):
