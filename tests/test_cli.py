@@ -38,6 +38,8 @@ def test_demo_writes_every_row(tiny_run):
         assert key in row
     assert row["query_rate"] == 1.0 and row["n_scenes"] == 4
     assert next(r for r in res["rows"] if r["policy"] == "optimum")["privileged"]
+    every_1 = next(r for r in res["rows"] if r["policy"] == "every_1")  # the same schedule, evaluated once
+    assert {**every_1, "policy": "always"} == row
     assert (tiny_run / "config.yaml").exists() and (tiny_run / "score_vs_compute.png").exists()
 
 

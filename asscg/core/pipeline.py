@@ -435,6 +435,10 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         matched_ratio = [primary["action_ratio"][n] for n in run.action_names]
     schedule_eps: list[EpisodeRecord] = []
     skipped: dict[str, str] = {}
+    # "always" and "every_1" are one schedule (the costly action every frame): evaluated once, the row twice
+    # (unless each row's episodes are saved to its own folder)
+    same_schedule = {"always": "every_1"}
+    evaluated: dict[str, tuple[str, list[EpisodeRecord]]] = {}
     for name in policies:
         if name == ORACLE:
             continue
@@ -443,6 +447,12 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
             continue
         spec = _policy_spec(run, name, matched_ratio)
         n_seeds = e.random_seeds if name.startswith("random") else 1
+        share = same_schedule.get(name, name) if spec.kind == "fixed" and not e.save_episodes else None
+        if share in evaluated:
+            log.info("eval %s: the schedule of row %r, its episodes reused", name, evaluated[share][0])
+            eps = evaluated[share][1]
+            rows.append(aggregate(name, eps, run.action_names, run.space.costly))
+            continue
         tasks = [run.task(spec, sc, seed=k, rollout=k, save=name) for k in range(n_seeds) for sc in scenes]
         try:
             eps = run.run(tasks, f"eval {name}")
@@ -455,6 +465,8 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
             continue
         for ep in eps:
             ep.meta["train_seed"] = ep.seed
+        if share is not None:
+            evaluated[share] = (name, eps)
         if spec.kind == "fixed" and not name.startswith("random"):
             schedule_eps.extend(eps)
         rows.append(aggregate(name, eps, run.action_names, run.space.costly, privileged=spec.kind == "extra"))
