@@ -202,21 +202,47 @@ TABLE_WIDTH = 100
 
 def abbreviations(names: Sequence[str], keep: int = 6) -> dict[str, str]:
     """A short, unique header per name: names of at most ``keep`` characters stay, longer ones become the
-    initials of their words (``background_collisions`` -> ``BC``, ``time_to_collision_within_bound`` -> ``TTCWB``),
-    with a digit appended on a clash."""
+    initials of their words (``background_collisions`` -> ``BC``, ``time_to_collision_within_bound`` -> ``TTCWB``);
+    names that share initials keep more letters of their first word (``stale_rate`` / ``switch_rate`` -> ``StR`` /
+    ``SwR``), and a digit is appended only if that is not enough."""
     out: dict[str, str] = {n: n for n in names if len(n) <= keep}
+    long = [n for n in names if n not in out]
+    words = {n: [w for w in re.split(r"[^0-9A-Za-z]+", n) if w] or [n] for n in long}
+
+    def short(n: str, k: int) -> str:
+        first, rest = words[n][0], words[n][1:]
+        return first[:k].capitalize() + "".join(w[0] for w in rest).upper()
+
+    groups: dict[str, list[str]] = {}
+    for n in long:
+        groups.setdefault(short(n, 1), []).append(n)
     used = set(out.values())
-    for n in names:
-        if n in out:
-            continue
-        words = [w for w in re.split(r"[^0-9A-Za-z]+", n) if w]
-        base = "".join(w[0] for w in words).upper() or n[:keep]
-        short, k = base, 2
-        while short in used:
-            short, k = f"{base}{k}", k + 1
-        out[n] = short
-        used.add(short)
-    return out
+    for base, group in groups.items():
+        k = 1
+        while len(group) > 1 and len({short(n, k) for n in group}) < len(group) and \
+                k < max(len(words[n][0]) for n in group):
+            k += 1
+        for n in group:
+            cand, i = short(n, k), 2
+            while cand in used:
+                cand, i = f"{short(n, k)}{i}", i + 1
+            out[n] = cand
+            used.add(cand)
+    return {n: out[n] for n in names}
+
+
+def _wrap_words(name: str, width: int) -> list[str]:
+    """``name``'s words (split at ``_``) packed into lines of at most ``width`` characters where they fit, each
+    line but the last ending in the ``_`` it was split at; a word is never broken."""
+    words = name.split("_")
+    lines = [words[0]]
+    for w in words[1:]:
+        if len(lines[-1]) + 1 + len(w) <= width:
+            lines[-1] += "_" + w
+        else:
+            lines[-1] += "_"
+            lines.append(w)
+    return lines
 
 
 def _table_width(widths: Sequence[int]) -> int:
@@ -246,7 +272,8 @@ def results_tables(results: Mapping[str, Any], width: int = TABLE_WIDTH) -> tupl
     the key of the abbreviated headers (abbreviation -> component).
 
     One table of score, components, slow usage and latency, one row per policy, when it fits. Otherwise the
-    component headers longer than their values are abbreviated (``abbreviations``; the key is printed under the
+    component headers are wrapped at the ``_`` between words if that makes it fit, else those longer than their
+    values are abbreviated (``abbreviations``; the key is printed under the
     tables), and if the table is still too wide the components that do not fit go to continuation tables that
     repeat the policy column; the note column wraps at spaces as a last resort. The best non-privileged row is
     bold, privileged rows carry ``*``, a learned row that collapsed to one action is flagged in the note column;
@@ -261,7 +288,7 @@ def results_tables(results: Mapping[str, Any], width: int = TABLE_WIDTH) -> tupl
     comp_keys = [f"c:{c}" for c in comp_names]
 
     def natural(key: str, header: str) -> int:
-        return max([len(header)] + [len(cells[key]) for cells, _ in body])
+        return max([len(line) for line in header.split("\n")] + [len(cells[key]) for cells, _ in body])
 
     def min_note() -> int:  # the note column may wrap at spaces
         return max([len("note")] + [len(w) for cells, _ in body for w in cells["note"].split()])
@@ -274,7 +301,13 @@ def results_tables(results: Mapping[str, Any], width: int = TABLE_WIDTH) -> tupl
         return _table_width(widths) <= width
 
     all_keys = fixed_head + comp_keys + fixed_tail
-    if not fits(all_keys):
+    if not fits(all_keys, note_min=True):  # first try headers wrapped at the "_" between words ("stale_" over "rate")
+        value_w = {f"c:{c}": max(len(cells[f"c:{c}"]) for cells, _ in body) for c in comp_names}
+        wrapped = {k: "\n".join(_wrap_words(headers[k], value_w[k])) for k in comp_keys}
+        widths = [min_note() if k == "note" else natural(k, wrapped.get(k, headers[k])) for k in all_keys]
+        if _table_width(widths) <= width:
+            headers.update(wrapped)
+    if not fits(all_keys, note_min=True):
         short = abbreviations(comp_names)
         for c in comp_names:
             if short[c] != c and len(c) > max(len(cells[f"c:{c}"]) for cells, _ in body):

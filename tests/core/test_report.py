@@ -128,10 +128,23 @@ def test_narrow_table_keeps_full_headers():
     assert "switch_rate" in text and "key: " not in text and "(continued)" not in text
 
 
+def test_synthetic_table_wraps_headers_at_words():
+    comps = {"value": 0.8, "switch_rate": 0.1, "stale_rate": 0.05}
+    rows = [dict(r, components=comps, score_std=0.0) for r in ROWS]  # one seed, as the quick demo prints
+    text = _render({"benchmark": "synthetic", "split": "test", "rows": rows}, per_type=False)
+    assert max(len(line) for line in text.splitlines()) <= 100
+    assert "stale_" in text and "switch_" in text and "key: " not in text and "(continued)" not in text
+    assert "COLLAPSED:" in text and "QUERY" in text  # the note wraps at spaces
+    rows = [dict(r, components=comps) for r in ROWS]  # "82.00 ± 0.50" is too wide for wrapped headers
+    text = _render({"benchmark": "synthetic", "split": "test", "rows": rows}, per_type=False)
+    assert max(len(line) for line in text.splitlines()) <= 100
+    assert "key: StR = stale_rate, SwR = switch_rate" in text
+
+
 def test_abbreviations_are_unique():
     short = abbreviations(["speed", "stale_rate", "switch_rate", "s_r", "value"])
     assert short["speed"] == "speed" and short["value"] == "value"
-    assert len(set(short.values())) == 5 and short["stale_rate"] == "SR"
+    assert len(set(short.values())) == 5 and (short["stale_rate"], short["switch_rate"]) == ("StR", "SwR")
 
 
 def test_plot_labels_do_not_overlap(tmp_path):
