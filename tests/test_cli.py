@@ -164,11 +164,11 @@ def test_reused_folder_refuses_another_configuration(tiny_run, capsys):
     code = cli("train-rl", "--benchmark", "synthetic", "--out", str(tiny_run), "executor=serial", *TINY,
                "rl.lambda_call=0.5")
     err = capsys.readouterr().err
-    assert code == 2 and "'sft_grpo_seed0' cannot be reused" in err and "rl.lambda_call: 0.001 -> 0.5" in err
+    assert code == 2 and "'sft_grpo_seed0' cannot be reused" in err and "rl.lambda_call: 0.0015 -> 0.5" in err
     assert "--force" in err and err.count("\n") == 1 and ckpt.stat().st_mtime_ns == mtime
     code = cli("eval", "--benchmark", "synthetic", "--out", str(tiny_run / "e"), "--models", str(tiny_run),
                "--policy", "", "--learned", "sft_grpo", "executor=serial", *TINY, "rl.lambda_call=0.5")
-    assert code == 2 and "rl.lambda_call: 0.001 -> 0.5" in capsys.readouterr().err
+    assert code == 2 and "rl.lambda_call: 0.0015 -> 0.5" in capsys.readouterr().err
 
 
 def test_seeds_travel_from_stage_to_stage(tmp_path):
