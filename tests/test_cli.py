@@ -38,7 +38,24 @@ def test_demo_writes_every_row(tiny_run):
         assert key in row
     assert row["query_rate"] == 1.0 and row["n_scenes"] == 4
     assert next(r for r in res["rows"] if r["policy"] == "optimum")["privileged"]
+    every_1 = next(r for r in res["rows"] if r["policy"] == "every_1")  # the same schedule, evaluated once
+    assert {**every_1, "policy": "always"} == row
     assert (tiny_run / "config.yaml").exists() and (tiny_run / "score_vs_compute.png").exists()
+
+
+def test_demo_table_and_compare_picture(tiny_run, tmp_path):
+    res = json.loads((tiny_run / "results.json").read_text())
+    note = res["meta"]["note"]  # the quick preset says what its full preset reaches, with the command
+    assert "configs/synthetic/full.yaml" in note
+    md = (tiny_run / "results.md").read_text()
+    assert md.rstrip().endswith(note) and "(privileged)" in md and md.count("| best") == 1
+    for r in res["rows"]:
+        assert ("collapsed" in r) == bool(r.get("learned"))
+    out = tmp_path / "cmp"
+    assert cli("compare", str(tiny_run / "results.json"), "--out", str(out), "--rows", "always,every_5,never,sft_grpo") == 0
+    assert (out / "score_vs_compute.png").stat().st_size > 10_000
+    assert {r["policy"] for r in json.loads((out / "compare.json").read_text())["rows"]} == {
+        "always", "every_5", "never", "sft_grpo"}
 
 
 def test_rerun_resumes_without_recomputing(tiny_run):
@@ -147,11 +164,11 @@ def test_reused_folder_refuses_another_configuration(tiny_run, capsys):
     code = cli("train-rl", "--benchmark", "synthetic", "--out", str(tiny_run), "executor=serial", *TINY,
                "rl.lambda_call=0.5")
     err = capsys.readouterr().err
-    assert code == 2 and "'sft_grpo_seed0' cannot be reused" in err and "rl.lambda_call: 0.001 -> 0.5" in err
+    assert code == 2 and "'sft_grpo_seed0' cannot be reused" in err and "rl.lambda_call: 0.0015 -> 0.5" in err
     assert "--force" in err and err.count("\n") == 1 and ckpt.stat().st_mtime_ns == mtime
     code = cli("eval", "--benchmark", "synthetic", "--out", str(tiny_run / "e"), "--models", str(tiny_run),
                "--policy", "", "--learned", "sft_grpo", "executor=serial", *TINY, "rl.lambda_call=0.5")
-    assert code == 2 and "rl.lambda_call: 0.001 -> 0.5" in capsys.readouterr().err
+    assert code == 2 and "rl.lambda_call: 0.0015 -> 0.5" in capsys.readouterr().err
 
 
 def test_seeds_travel_from_stage_to_stage(tmp_path):

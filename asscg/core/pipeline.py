@@ -30,7 +30,7 @@ from .gate import GateConfig, GateNetwork
 from .policies import MissingSignal
 from .protocols import Scenario
 from .records import EpisodeArrays, EpisodeRecord
-from .report import aggregate, write_results
+from .report import aggregate, flag_collapse, write_results
 from .runtime import RuntimeConfig
 from .sampling import BehaviourConfig
 from .stages import RL_KEYS, SCHEDULE_KEYS, SFT_KEYS, StageBook
@@ -125,6 +125,8 @@ class EvalConfig:
         save_episodes: also write every evaluated episode's per-frame states to ``OUT/episodes/`` (suites that
             declare ``Capability.SAVE_EPISODE``, e.g. nuplan_like).
         also_splits: further splits the demo evaluates after ``split``, into ``results_<split>.json``.
+        note: one line printed under the results table and kept in ``results.json``'s meta (a quick preset says
+            there what its full preset reaches, and with which command).
     """
 
     split: str | None = None
@@ -137,6 +139,7 @@ class EvalConfig:
     max_per_type: int | None = None
     save_episodes: bool = False
     also_splits: tuple[str, ...] = ()
+    note: str = ""
 
 
 @dataclass
@@ -426,11 +429,16 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         for ep, task in zip(eps, tasks):
             ep.meta["train_seed"] = task.rollout
         rows.append(aggregate(row, eps, run.action_names, run.space.costly, learned=True))
+        flag_collapse(rows[-1], split)
     primary = next((r for r in reversed(rows) if r["policy"] in _LEARNED_PRIMARY), None)
     if primary is not None:
         matched_ratio = [primary["action_ratio"][n] for n in run.action_names]
     schedule_eps: list[EpisodeRecord] = []
     skipped: dict[str, str] = {}
+    # "always" and "every_1" are one schedule (the costly action every frame): evaluated once, the row twice
+    # (unless each row's episodes are saved to its own folder)
+    same_schedule = {"always": "every_1"}
+    evaluated: dict[str, tuple[str, list[EpisodeRecord]]] = {}
     for name in policies:
         if name == ORACLE:
             continue
@@ -439,6 +447,12 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
             continue
         spec = _policy_spec(run, name, matched_ratio)
         n_seeds = e.random_seeds if name.startswith("random") else 1
+        share = same_schedule.get(name, name) if spec.kind == "fixed" and not e.save_episodes else None
+        if share in evaluated:
+            log.info("eval %s: the schedule of row %r, its episodes reused", name, evaluated[share][0])
+            eps = evaluated[share][1]
+            rows.append(aggregate(name, eps, run.action_names, run.space.costly))
+            continue
         tasks = [run.task(spec, sc, seed=k, rollout=k, save=name) for k in range(n_seeds) for sc in scenes]
         try:
             eps = run.run(tasks, f"eval {name}")
@@ -451,6 +465,8 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
             continue
         for ep in eps:
             ep.meta["train_seed"] = ep.seed
+        if share is not None:
+            evaluated[share] = (name, eps)
         if spec.kind == "fixed" and not name.startswith("random"):
             schedule_eps.extend(eps)
         rows.append(aggregate(name, eps, run.action_names, run.space.costly, privileged=spec.kind == "extra"))
@@ -462,10 +478,12 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
                               privileged=True))
     order = {name: i for i, name in enumerate(planners + policies + learned)}
     rows.sort(key=lambda r: order.get(r["policy"], len(order)))
-    results = {"benchmark": run.cfg.benchmark.name, "split": split, "rows": rows}
-    write_results(run.out / out_name, run.cfg.benchmark.name, split, rows,
-                  {"n_scenes": len(scenes), "train_seeds": list(run.cfg.train.seeds), "space": run.space.name,
-                   **({"skipped_rows": skipped} if skipped else {})})
+    meta = {"n_scenes": len(scenes), "train_seeds": list(run.cfg.train.seeds), "space": run.space.name,
+            **({"skipped_rows": skipped} if skipped else {})}
+    if e.note:
+        meta["note"] = e.note
+    results = {"benchmark": run.cfg.benchmark.name, "split": split, "rows": rows, "meta": meta}
+    write_results(run.out / out_name, run.cfg.benchmark.name, split, rows, meta)
     return results
 
 
