@@ -388,6 +388,25 @@ def schedule_oracle(run: Run, episodes: Sequence[EpisodeRecord]) -> list[Episode
     return list(best.values())
 
 
+def slow_fallbacks(episodes: Sequence[EpisodeRecord]) -> dict[str, Any]:
+    """Result-row fields counting slow calls that failed (exception or timeout) and fell back to Cache within the
+    reuse age, else Drop: ``slow_fallbacks`` (frames), ``slow_fallbacks_per_scene`` and ``slow_fallback_reasons``
+    (count per reason: the exception's type, or "timeout"). Timeouts depend on wall time; the rest on seeds."""
+    reasons: dict[str, int] = {}
+    for ep in episodes:
+        for f in ep.frames:
+            if f.slow_error:
+                kind = "timeout" if f.slow_error.startswith("timeout") else f.slow_error.split(":", 1)[0]
+                reasons[kind] = reasons.get(kind, 0) + 1
+    n = sum(reasons.values())
+    return {"slow_fallbacks": n, "slow_fallbacks_per_scene": n / max(len(episodes), 1),
+            "slow_fallback_reasons": dict(sorted(reasons.items()))}
+
+
+def _row(name: str, episodes: Sequence[EpisodeRecord], run: Run, **kw) -> dict[str, Any]:
+    return {**aggregate(name, episodes, run.action_names, run.space.costly, **kw), **slow_fallbacks(episodes)}
+
+
 def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | None = None,
              learned: Sequence[str] | None = None, planners: Sequence[str] | None = None,
              out_name: str = "results.json") -> dict[str, Any]:
@@ -411,7 +430,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         tasks = [run.task(PolicySpec("fixed", "never"), sc, seed=0, rollout=0, adapter=adapter, save=name)
                  for sc in scenes]
         eps = run.run(tasks, f"eval {name}")
-        rows.append(aggregate(name, eps, run.action_names, run.space.costly, privileged=privileged))
+        rows.append(_row(name, eps, run, privileged=privileged))
     for row in learned:
         stems = [(s, run.ckpt(row, s)) for s in run.cfg.train.seeds if run.ckpt(row, s).with_suffix(".json").exists()]
         if not stems:
@@ -425,7 +444,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         eps = run.run(tasks, f"eval {row}")
         for ep, task in zip(eps, tasks):
             ep.meta["train_seed"] = task.rollout
-        rows.append(aggregate(row, eps, run.action_names, run.space.costly, learned=True))
+        rows.append(_row(row, eps, run, learned=True))
     primary = next((r for r in reversed(rows) if r["policy"] in _LEARNED_PRIMARY), None)
     if primary is not None:
         matched_ratio = [primary["action_ratio"][n] for n in run.action_names]
@@ -453,13 +472,12 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
             ep.meta["train_seed"] = ep.seed
         if spec.kind == "fixed" and not name.startswith("random"):
             schedule_eps.extend(eps)
-        rows.append(aggregate(name, eps, run.action_names, run.space.costly, privileged=spec.kind == "extra"))
+        rows.append(_row(name, eps, run, privileged=spec.kind == "extra"))
     if ORACLE in policies:
         if not schedule_eps:
             raise ValueError("eval.policies: 'oracle' picks per scene the best fixed schedule row; list at least "
                              "one (e.g. always, never, every_5)")
-        rows.append(aggregate(ORACLE, schedule_oracle(run, schedule_eps), run.action_names, run.space.costly,
-                              privileged=True))
+        rows.append(_row(ORACLE, schedule_oracle(run, schedule_eps), run, privileged=True))
     order = {name: i for i, name in enumerate(planners + policies + learned)}
     rows.sort(key=lambda r: order.get(r["policy"], len(order)))
     results = {"benchmark": run.cfg.benchmark.name, "split": split, "rows": rows}

@@ -9,11 +9,18 @@
   "+3 frames" probe).
 
 A failed call (exception or timeout) never stops the loop; the runner falls back to CACHE within the reuse age,
-else DROP, and records the reason.
+else DROP, and records the reason (``FrameRecord.slow_error``; result rows count them as ``slow_fallbacks``).
+
+Fault drills (``bench/faults.py``): ``fault_rate`` > 0 makes that fraction of slow calls fail on purpose, through
+the same path a real failure takes. ``fault_kind="raise"`` raises :class:`InjectedFault` instead of calling the
+slow planner; ``fault_kind="delay"`` sleeps ``fault_delay_s`` before calling it, so with a smaller ``timeout_s``
+the call times out. Which calls fail is a pure function of (``fault_seed``, episode id, frame), so a drill gives the
+same episodes on every executor. Real runs leave ``fault_rate`` at 0.
 """
 
 from __future__ import annotations
 
+import hashlib
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from concurrent.futures import TimeoutError as FutureTimeout
@@ -23,6 +30,11 @@ from typing import Callable
 from .protocols import Guidance
 
 MODES = ("sync", "async", "delayed")
+FAULT_KINDS = ("raise", "delay")
+
+
+class InjectedFault(RuntimeError):
+    """The failure a fault drill injects into a slow call (``RuntimeConfig.fault_rate``)."""
 
 
 @dataclass(frozen=True)
@@ -34,12 +46,20 @@ class RuntimeConfig:
         delay_frames: frames between a query and its guidance landing (``delayed`` mode) [frames].
         timeout_s: stop waiting for a slow call after this long [s]; None waits forever.
         max_reuse_age: largest age [frames] at which cached guidance may be used; None = unlimited.
+        fault_rate: fraction [0, 1] of slow calls a fault drill makes fail (0 = none: real runs).
+        fault_kind: "raise" (the call raises ``InjectedFault``) or "delay" (it first sleeps ``fault_delay_s``).
+        fault_delay_s: extra wall time of a delayed call [s] (``fault_kind="delay"``).
+        fault_seed: seed of the drill's choice of failing calls.
     """
 
     mode: str = "sync"
     delay_frames: int = 0
     timeout_s: float | None = None
     max_reuse_age: int | None = None
+    fault_rate: float = 0.0
+    fault_kind: str = "raise"
+    fault_delay_s: float = 0.0
+    fault_seed: int = 0
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -50,6 +70,35 @@ class RuntimeConfig:
             raise ValueError(f"runtime.timeout_s must be > 0 or null, got {self.timeout_s}")
         if self.max_reuse_age is not None and self.max_reuse_age < 0:
             raise ValueError(f"runtime.max_reuse_age must be >= 0 or null, got {self.max_reuse_age}")
+        if not 0.0 <= self.fault_rate <= 1.0:
+            raise ValueError(f"runtime.fault_rate must be in [0, 1], got {self.fault_rate}")
+        if self.fault_kind not in FAULT_KINDS:
+            raise ValueError(f"runtime.fault_kind must be one of {FAULT_KINDS}, got {self.fault_kind!r}")
+        if self.fault_delay_s < 0:
+            raise ValueError(f"runtime.fault_delay_s must be >= 0, got {self.fault_delay_s}")
+
+
+def fault_hits(config: RuntimeConfig, key: str, frame: int) -> bool:
+    """Whether the drill of ``config`` makes the slow call of episode ``key`` at ``frame`` fail (deterministic)."""
+    if config.fault_rate <= 0.0:
+        return False
+    digest = hashlib.sha256(f"{config.fault_seed}/{key}/{frame}".encode()).digest()
+    return int.from_bytes(digest[:8], "little") / 2.0**64 < config.fault_rate
+
+
+def with_fault(config: RuntimeConfig, fn: Callable[[], Guidance], key: str, frame: int) -> Callable[[], Guidance]:
+    """``fn``, or the failing call the drill puts in its place (see the module docstring)."""
+    if not fault_hits(config, key, frame):
+        return fn
+    if config.fault_kind == "raise":
+        def failing() -> Guidance:
+            raise InjectedFault(f"injected slow-planner fault (runtime.fault_rate={config.fault_rate})")
+        return failing
+
+    def delayed() -> Guidance:
+        time.sleep(config.fault_delay_s)
+        return fn()
+    return delayed
 
 
 @dataclass
@@ -75,9 +124,12 @@ def _timed_call(fn: Callable[[], Guidance], issued_at: int) -> SlowResult:
 
 @dataclass
 class SlowExecutor:
-    """Runs slow calls for one episode under a ``RuntimeConfig``. Call ``close()`` when the episode ends."""
+    """Runs slow calls for one episode under a ``RuntimeConfig``. Call ``close()`` when the episode ends.
+
+    ``key`` (the episode id) seeds the fault drill's choice of failing calls."""
 
     config: RuntimeConfig
+    key: str = ""
     _pool: ThreadPoolExecutor | None = None
     _inflight: tuple[int, Future, float] | None = None
     _scheduled: list[tuple[int, SlowResult]] = field(default_factory=list)
@@ -93,6 +145,7 @@ class SlowExecutor:
 
     def call_now(self, fn: Callable[[], Guidance], frame: int) -> SlowResult:
         """Synchronous call, honouring ``timeout_s``."""
+        fn = with_fault(self.config, fn, self.key, frame)
         if self.config.timeout_s is None:
             return _timed_call(fn, frame)
         t0 = time.perf_counter()
@@ -112,6 +165,7 @@ class SlowExecutor:
             (result, loop_s): the result at once for ``delayed`` with delay 0 (else None), and the slow time
             [s] spent on the calling thread (``delayed`` computes there; ``async`` spends none).
         """
+        fn = with_fault(self.config, fn, self.key, frame)
         if self.config.mode == "delayed":
             result = _timed_call(fn, frame)
             if self.config.delay_frames == 0:

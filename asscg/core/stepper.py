@@ -67,7 +67,7 @@ class EpisodeStepper:
                                     scenario.scenario_type, scenario.split, policy_name, rollout, seed,
                                     meta={"runtime": runtime.mode, "delay_frames": runtime.delay_frames})
         self.buffer = GuidanceBuffer(adapter.guidance_dim, runtime.max_reuse_age, space)
-        self.slow = SlowExecutor(runtime)
+        self.slow = SlowExecutor(runtime, key=self.record.episode_id)
         self.t = 0
         self.obs: Any = None
         self.failure = ""
@@ -239,7 +239,7 @@ class EpisodeStepper:
         other = copy.copy(self)
         other.benchmark, other.adapter = self.benchmark.fork(), self.adapter.fork()
         other.buffer = self.buffer.snapshot()
-        other.slow = SlowExecutor(self.runtime)
+        other.slow = SlowExecutor(self.runtime, key=self.record.episode_id)
         other.record = copy.deepcopy(self.record)
         other._frame = None
         return other
