@@ -98,7 +98,9 @@ def list_cmd(kind: str = typer.Argument("all", help="benchmarks | adapters | pol
     from .core.backbones import BACKBONES
     from .core.registry import ADAPTERS, BENCHMARKS, POLICIES
 
-    tables = {"benchmarks": BENCHMARKS.names(), "adapters": ADAPTERS.names(), "policies": POLICIES.names(),
+    # a stride row is spelt with its stride (every_5); the registry's "every_k" is the class behind it
+    policies = [("every_K (e.g. every_5)" if p == "every_k" else p) for p in POLICIES.names()]
+    tables = {"benchmarks": BENCHMARKS.names(), "adapters": ADAPTERS.names(), "policies": policies,
               "backbones": sorted(BACKBONES)}
     if kind != "all" and kind not in tables:
         _fail(f"unknown kind {kind!r}; choose from {', '.join(tables)} or all")
@@ -230,32 +232,33 @@ def demo(out: Path = OUT_OPT, benchmark: Optional[str] = BENCH_OPT, config: Opti
 
 
 @app.command()
-def compare(results: list[Path] = typer.Argument(..., help="results.json files"), out: Path = OUT_OPT,
-            rows: Optional[str] = typer.Option(None, "--rows", help="comma-separated row names to keep")):
-    """Put the rows of several results files (same benchmark and split) into one table and one plot."""
-    from .core.io import atomic_write_json
+def compare(results: list[Path] = typer.Argument(..., help="results.json files, then key=value overrides"),
+            out: Path = OUT_OPT,
+            rows: Optional[str] = typer.Option(None, "--rows", help="comma-separated row names to keep"),
+            config: Optional[Path] = typer.Option(None, "--config", "-c",
+                                                  help="YAML of compare settings (rows, label, plot)")):
+    """Put the rows of several results files (same benchmark and split) into one table and one plot.
+
+    Trailing ``key=value`` arguments override the settings of ``asscg.core.compare.CompareConfig``
+    (``rows=[always,sft_grpo] label=none plot=false``)."""
+    from .core.compare import CompareConfig, merge_results
+    from .core.io import atomic_write_json, atomic_write_text
     from .core.report import markdown_table, plot_score_vs_compute, print_results
 
-    merged: dict[str, Any] | None = None
-    keep = None if rows is None else set(rows.split(","))
-    for path in results:
-        try:
-            data = json.loads(Path(path).read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            _fail(f"{path}: cannot read results ({exc})")
-        if merged is None:
-            merged = {"benchmark": data["benchmark"], "split": data["split"], "rows": []}
-        elif (data["benchmark"], data["split"]) != (merged["benchmark"], merged["split"]):
-            _fail(f"{path}: benchmark/split {data['benchmark']}/{data['split']} differs from "
-                  f"{merged['benchmark']}/{merged['split']}")
-        tag = Path(path).parent.name
-        for r in data["rows"]:
-            if keep is None or r["policy"] in keep:
-                merged["rows"].append({**r, "policy": r["policy"] if len(results) == 1 else f"{tag}:{r['policy']}"})
+    files = [p for p in results if "=" not in str(p)]
+    overrides = [str(p) for p in results if "=" in str(p)]
+    if rows is not None:
+        overrides.append(f"rows=[{rows}]")
+    try:
+        cfg = load_config(CompareConfig, config, overrides)
+        merged = merge_results(files, cfg)
+    except (ConfigError, ValueError) as exc:
+        _fail(str(exc))
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "compare.json", merged)
-    (out / "compare.md").write_text(markdown_table(merged) + "\n")
-    plot_score_vs_compute(merged, out / "score_vs_compute.png")
+    atomic_write_text(out / "compare.md", markdown_table(merged) + "\n")
+    if cfg.plot:
+        plot_score_vs_compute(merged, out / "score_vs_compute.png")
     print_results(merged)
 
 

@@ -27,7 +27,7 @@ from .config import save_resolved, to_dict
 from .data import RolloutWriter, completed_episode_ids, read_episodes
 from .executor import Executor, WorkerError, make_executor
 from .gate import GateConfig, GateNetwork
-from .policies import MissingSignal
+from .policies import MissingSignal, check_policy_name
 from .protocols import Scenario
 from .records import EpisodeArrays, EpisodeRecord
 from .report import aggregate, write_results
@@ -420,6 +420,9 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
     if policies is None:  # the configured rows plus the suite's own (privileged) policies, e.g. an optimum
         policies = list(e.policies) + [p for p in run.suite.extra_policies if p not in e.policies]
     policies = list(policies)
+    for name in policies:  # a misspelt row fails here, in one line, before any episode runs
+        if name != ORACLE:
+            check_policy_name(name, tuple(run.suite.extra_policies))
     learned = list(e.learned if learned is None else learned)
     planners = list(e.planners if planners is None else planners)
     rows: list[dict[str, Any]] = []

@@ -273,6 +273,26 @@ class LearnedGate:
 _EVERY_K = re.compile(r"^every_(\d+)$")
 
 
+def check_policy_name(name: str, extras: Sequence[str] = (), where: str = "eval.policies / --policy") -> None:
+    """Refuse a row name no policy answers to, before any episode runs (one line naming the value and the fix).
+
+    Accepted: ``every_K`` with a stride K >= 1, a registered policy, a plug-in import spec, a suite's ``extras``.
+
+    Raises:
+        ValueError: ``every_k`` without its stride, ``every_0``, or an unknown name (lists the known ones).
+    """
+    if name in extras or _EVERY_K.match(name) and int(name.split("_")[1]) >= 1:
+        return
+    if name.lower() in ("every_k", "every_0") or name.startswith("every_"):
+        raise ValueError(f"{where}: row {name!r} needs its stride K >= 1 in the name: every_K, e.g. every_5")
+    try:
+        POLICIES.get(name)
+    except KeyError:
+        known = ", ".join(["every_K (e.g. every_5)"] + [n for n in POLICIES.names() if n != "every_k"]
+                          + sorted(extras) + ["oracle"])
+        raise ValueError(f"{where}: unknown policy {name!r}; known: {known}") from None
+
+
 def make_policy(name: str, space: ActionSpace = QCD_SPACE, **params: Any):
     """Build a fixed policy for ``space`` from its row name (``"every_10"`` -> ``EveryK(10)``) or a registry
     entry (a registered policy takes ``space`` as a keyword)."""

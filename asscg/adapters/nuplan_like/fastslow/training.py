@@ -200,10 +200,13 @@ def _dataset_path(tag: str) -> Path:
     return cache_root() / "nuplan_like" / "fastslow_data" / GENERATOR_VERSION / f"{tag}.npz"
 
 
-def split_scenes(split: str, max_per_type: int | None) -> list[Scenario]:
+def split_scenes(split: str, max_per_type: int | None, options: "NuplanLikeConfig | None" = None) -> list[Scenario]:
     """The scenes of a split from its manifest; ``train`` / ``val`` fall back to the same seeds generated from the
-    split's seed base while a manifest is being rebuilt for a new generator version (it lists exactly those)."""
-    bench = NuplanLikeBenchmark(max_per_type=max_per_type)
+    split's seed base while a manifest is being rebuilt for a new generator version (it lists exactly those).
+    ``options``: the benchmark's options (e.g. ``manifest_dir``); ``max_per_type`` overrides theirs when given."""
+    over = {} if max_per_type is None and options is not None else {"max_per_type": max_per_type}
+    bench = NuplanLikeBenchmark(options, **over)
+    max_per_type = bench.config.max_per_type
     try:
         return list(bench.scenarios(split))
     except ManifestError as exc:

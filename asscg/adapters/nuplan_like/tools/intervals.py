@@ -306,10 +306,22 @@ def _scene_path(out: Path, scene_id: str) -> Path:
     return out / "scenes" / f"{scene_id.replace('/', '_')}.json"
 
 
-def _analyse_one(job: tuple[Scenario, dict, dict | None]) -> dict:
-    """Worker entry point (picklable): one scene's intervals as a dict."""
-    scenario, cfg, known = job
-    return asdict(analyse_scene(scenario, IntervalConfig(**cfg), known=_from_dict(known) if known else None))
+def _analyse_one(job: tuple) -> dict:
+    """Worker entry point (picklable): (scenario, config, known[, suite]) -> one scene's intervals as a dict.
+    ``suite``: options / adapter / adapter options of the suite to measure with (absent or None: the default
+    benchmark and fast-slow adapter)."""
+    scenario, cfg, known, *rest = job
+    suite = rest[0] if rest else None
+    bench = adapter = None
+    if suite:
+        from asscg.core.suite import make_adapter, make_suite
+
+        bench = make_suite("nuplan_like", suite.get("options") or {}).benchmark
+        adapter, _ = make_adapter("nuplan_like", suite.get("options") or {}, suite.get("adapter"),
+                                  suite.get("adapter_options") or {})
+    res = asdict(analyse_scene(scenario, IntervalConfig(**cfg), bench=bench, adapter=adapter,
+                               known=_from_dict(known) if known else None))
+    return {**res, "suite": dict(suite or {})}
 
 
 _DEFAULTS = asdict(IntervalConfig())
@@ -329,6 +341,7 @@ _GRID_FIELDS = ("every", "prune")
 
 def _from_dict(d: dict) -> SceneIntervals:
     d = dict(d)
+    d.pop("suite", None)
     for k in ("effective", "equivalent", "failure"):
         d[k] = [tuple(x) for x in d[k]]
     return SceneIntervals(**d)
@@ -336,7 +349,7 @@ def _from_dict(d: dict) -> SceneIntervals:
 
 def analyse_scenes(scenes: Sequence[Scenario], out: str | Path, cfg: IntervalConfig = IntervalConfig(), *,
                    executor: str = "local", workers: int | None = 1, chunk: int = 4,
-                   reuse: str | Path | None = None) -> list[SceneIntervals]:
+                   reuse: str | Path | None = None, suite: dict | None = None) -> list[SceneIntervals]:
     """Analyse (or resume) many scenes through the core executor, one result file per scene.
 
     Every finished scene is written atomically to ``out/scenes/<scene>.json`` as soon as its chunk completes; a
@@ -346,6 +359,9 @@ def analyse_scenes(scenes: Sequence[Scenario], out: str | Path, cfg: IntervalCon
         reuse: the output directory of an earlier run whose config differs at most in ``every`` / ``prune``;
             its measured deltas are taken over where the candidate frames coincide (the base episode is
             replayed and checked first). Scenes it lacks are measured in full.
+        suite: ``{"options", "adapter", "adapter_options"}`` of the nuplan_like suite to measure with (a run
+            config's ``benchmark`` section); None = the default benchmark and fast-slow adapter. Recorded per
+            scene; a rerun with another suite refuses to mix them.
     """
     from asscg.core.executor import make_executor
 
@@ -359,6 +375,9 @@ def analyse_scenes(scenes: Sequence[Scenario], out: str | Path, cfg: IntervalCon
             d = json.loads(path.read_text())
             if _config_of(d, path) != want:
                 raise ValueError(f"{path} was measured with {d.get('config')}, not {want}; use another --out")
+            if d.get("suite", {}) != dict(suite or {}):
+                raise ValueError(f"{path} was measured with benchmark settings {d.get('suite', {})}, not "
+                                 f"{dict(suite or {})}; use another --out")
             done[sc.scene_id] = _from_dict(d)
     todo = [sc for sc in scenes if sc.scene_id not in done]
     known: dict[str, dict] = {}
@@ -377,7 +396,8 @@ def analyse_scenes(scenes: Sequence[Scenario], out: str | Path, cfg: IntervalCon
     try:
         for i in range(0, len(todo), chunk):
             batch = todo[i:i + chunk]
-            for sc, d in zip(batch, ex.map(_analyse_one, [(sc, want, known.get(sc.scene_id)) for sc in batch],
+            for sc, d in zip(batch, ex.map(_analyse_one, [(sc, want, known.get(sc.scene_id), *([suite] if suite else []))
+                                                           for sc in batch],
                                            desc=f"intervals {len(done)}/{len(scenes)}")):
                 atomic_write_json(_scene_path(out, sc.scene_id), d)
                 done[sc.scene_id] = _from_dict(d)

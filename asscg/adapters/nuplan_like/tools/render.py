@@ -27,14 +27,15 @@ def _box(xy, heading, length, width):
 
 
 def run_episode(scenario_type: str, seed: int, planner: str = "idm", n_frames: int | None = None,
-                cache_dir: str | None = None):
+                cache_dir: str | None = None, options=None):
     """Run reference ``planner`` on scene (type, seed) through the core's frame step (the planner wrapped as a
     ``PlannerAdapter``, gate row ``never``), as ``asscg eval --planner`` runs it: the benchmark's scene (its
     accepted attempt) from its reset. Returns the benchmark's world, whose snapshots and plans are drawn.
 
     Args:
         n_frames: stop after this many frames (default: the whole episode).
-        cache_dir: the benchmark's expert-rollout cache (default ``$ASSCG_CACHE``).
+        cache_dir: the benchmark's expert-rollout cache (default ``$ASSCG_CACHE``, or ``options.cache_dir``).
+        options: the benchmark's ``NuplanLikeConfig`` (a run config's ``benchmark.options``; default: defaults).
     """
     # lazy: the world loads highway-env, and importing this module (``asscg nuplan-like render``) stays light
     from asscg.core.policies import make_policy
@@ -44,7 +45,7 @@ def run_episode(scenario_type: str, seed: int, planner: str = "idm", n_frames: i
     from ..benchmark import NuplanLikeBenchmark
     from ..planners import PlannerAdapter, make_planner
 
-    bench = NuplanLikeBenchmark(cache_dir=cache_dir)
+    bench = NuplanLikeBenchmark(options, **({} if cache_dir is None else {"cache_dir": cache_dir}))
     if n_frames is not None:  # the stepper ends the episode after the benchmark's n_frames
         bench.n_frames = max(1, min(int(n_frames), bench.n_frames))
     adapter = PlannerAdapter(make_planner(planner), privileged_source=bench.privileged_state)
@@ -132,7 +133,8 @@ def render_world(world, out: str | Path, fps: int = 10, view_m: float = 60.0, ev
 
 
 def render_episode(scenario_type: str, seed: int, planner: str, out: str | Path, n_frames: int | None = None,
-                   fps: int = 10, every: int = 1) -> Path:
-    """Run ``planner`` on scene (type, seed) and write its top-down video to ``out``."""
-    world = run_episode(scenario_type, seed, planner, n_frames)
+                   fps: int = 10, every: int = 1, options=None) -> Path:
+    """Run ``planner`` on scene (type, seed) and write its top-down video to ``out`` (``options``: the
+    benchmark's ``NuplanLikeConfig``)."""
+    world = run_episode(scenario_type, seed, planner, n_frames, options=options)
     return render_world(world, out, fps=fps, every=every)
