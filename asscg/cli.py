@@ -1,6 +1,6 @@
 """The ``asscg`` command line: thin wrappers that parse a config + overrides and call library functions.
 
-The generic commands (``list collect train-sft train-rl eval demo compare``) touch only the pipeline and work
+The generic commands (``list collect train-sft train-rl eval demo compare verify``) touch only the pipeline and work
 for every suite alike: what runs is what the resolved config says. Every one takes ``--config FILE`` (default:
 the benchmark's quick preset ``configs/<benchmark>/quick.yaml``), ``--out DIR`` and trailing ``key=value``
 overrides (``rl.lambda_call=0.01 train.seeds=[0,1,2]``), and writes the resolved config into ``DIR/config.yaml``.
@@ -260,6 +260,39 @@ def compare(results: list[Path] = typer.Argument(..., help="results.json files, 
     if cfg.plot:
         plot_score_vs_compute(merged, out / "score_vs_compute.png")
     print_results(merged)
+
+
+@app.command()
+def verify(paths: list[Path] = typer.Argument(..., help="rollout log directories, or run directories (OUT/logs/*)"),
+           repair: bool = typer.Option(False, "--repair", help="drop damaged shards from their manifests")):
+    """Check every shard of rollout logs against its manifest (sha256, rows, ids); ``--repair`` drops the damaged
+    ones, so that rerunning the command that wrote a log collects exactly their episodes again."""
+    from .core.data import MANIFEST, DataError, repair_log, verify_log
+
+    logs: list[Path] = []
+    for path in paths:
+        if (path / MANIFEST).is_file():
+            logs.append(path)
+        elif (path / "logs").is_dir():
+            logs += sorted(p for p in (path / "logs").iterdir() if (p / MANIFEST).is_file())
+        else:
+            _fail(f"{path}: neither a rollout log (no {MANIFEST}) nor a run directory (no logs/)")
+    n_bad = 0
+    for log_dir in logs:
+        try:
+            if repair:
+                for message in repair_log(log_dir):
+                    typer.echo(f"repaired {log_dir}: {message}")
+            rep = verify_log(log_dir)
+        except DataError as exc:
+            n_bad += 1
+            typer.secho(f"BAD {exc}", fg=typer.colors.RED, err=True)
+            continue
+        extra = "".join(f"; {what}: {', '.join(names)}" for what, names in
+                        (("unlisted shards (ignored)", rep.unlisted), ("orphan temp files", rep.orphan_tmp)) if names)
+        typer.echo(f"ok  {log_dir}: {rep.n_shards} shards, {rep.n_episodes} episodes, {rep.n_rows} rows{extra}")
+    if n_bad:
+        raise typer.Exit(1)
 
 
 def _mount_suite_commands() -> None:

@@ -54,6 +54,7 @@ MANIFEST = "manifest.json"
 COMP_PREFIX = "comp/"
 
 _SHARD_RE = re.compile(r"^shard-(\d+)\.parquet$")
+_SHARD_PREFIX_RE = re.compile(r"^shard-(\d+)\.parquet")
 _COMPRESSION = "zstd"
 
 # (column, EpisodeArrays field, arrow type, numpy dtype) of the per-frame scalar columns.
@@ -81,6 +82,13 @@ _SHARD_FIELDS = ("file", "n_episodes", "n_rows", "sha256", "episode_ids")
 
 class DataError(ValueError):
     """A rollout log or table is unreadable, corrupted or of another schema; the message names the file."""
+
+
+def recovery_hint(log_dir: str | os.PathLike) -> str:
+    """How to recover a log with a missing or damaged shard: said by every such error."""
+    return (f"to recover, run `asscg verify --repair {log_dir}` (it drops the damaged shards from the manifest "
+            "and sets their files aside as *.bad), then rerun the command that wrote the log: it resumes and "
+            "collects only the dropped episodes again")
 
 
 @dataclass
@@ -285,7 +293,8 @@ class RolloutWriter:
         for tmp in _orphan_tmp_files(self.log_dir):
             tmp.unlink(missing_ok=True)
         # Never reuse a name on disk: an unlisted shard from a killed writer stays untouched for verify_log.
-        indices = [int(m.group(1)) for p in self.log_dir.iterdir() if (m := _SHARD_RE.match(p.name))]
+        # (also not the name of a shard set aside as *.bad by repair_log)
+        indices = [int(m.group(1)) for p in self.log_dir.iterdir() if (m := _SHARD_PREFIX_RE.match(p.name))]
         indices += [int(m.group(1)) for s in self._manifest["shards"] if (m := _SHARD_RE.match(s["file"]))]
         self._next_index = max(indices, default=-1) + 1
 
@@ -369,19 +378,22 @@ def _require_manifest(log_dir: Path) -> dict[str, Any]:
     return manifest
 
 
-def _read_shard(path: Path, shard: Mapping[str, Any], verify: bool) -> pa.Table:
+def _read_shard(path: Path, shard: Mapping[str, Any], verify: bool, hint: bool = True) -> pa.Table:
+    """A listed shard's table; ``hint``: the error ends with how to recover (``recovery_hint``)."""
+    tail = f"; {recovery_hint(path.parent)}" if hint else ""
     if not path.exists():
-        raise DataError(f"{path}: shard listed in the manifest is missing")
+        raise DataError(f"{path}: shard listed in the manifest is missing{tail}")
     if verify:
         digest = sha256_file(path)
         if digest != shard["sha256"]:
-            raise DataError(f"{path}: checksum mismatch (sha256 {digest[:12]}..., manifest {shard['sha256'][:12]}...)")
+            raise DataError(f"{path}: checksum mismatch (sha256 {digest[:12]}..., manifest "
+                            f"{shard['sha256'][:12]}...){tail}")
     try:
         table = pq.read_table(path)
     except Exception as exc:  # pyarrow raises several types (ArrowInvalid, OSError) for damaged files
-        raise DataError(f"{path}: unreadable Parquet shard ({type(exc).__name__}: {exc})") from None
+        raise DataError(f"{path}: unreadable Parquet shard ({type(exc).__name__}: {exc}){tail}") from None
     if table.num_rows != shard["n_rows"]:
-        raise DataError(f"{path}: {table.num_rows} rows, the manifest lists {shard['n_rows']}")
+        raise DataError(f"{path}: {table.num_rows} rows, the manifest lists {shard['n_rows']}{tail}")
     return table
 
 
@@ -454,8 +466,32 @@ def iter_episodes(log_dir: str | os.PathLike, verify: bool = True) -> Iterator[E
         path = log_dir / shard["file"]
         episodes = _table_to_episodes(_read_shard(path, shard, verify), manifest, path)
         if [ep.episode_id for ep in episodes] != list(shard["episode_ids"]):
-            raise DataError(f"{path}: episode ids differ from the manifest's list")
+            raise DataError(f"{path}: episode ids differ from the manifest's list; {recovery_hint(log_dir)}")
         yield from episodes
+
+
+def episode_digest(ep: EpisodeArrays, skip: Sequence[str] = ("slow_compute_s",)) -> str:
+    """SHA-256 of everything an episode stores (scalars and arrays as read back) but the fields in ``skip``
+    (default: the slow planner's measured compute time [s], a wall-clock field): equal digests, equal rows.
+    Compares the episodes of two logs whatever their shard layout (``bench/faults.py``, resume tests)."""
+    import dataclasses
+    import hashlib
+
+    h = hashlib.sha256()
+    for f in dataclasses.fields(ep):
+        if f.name in skip:
+            continue
+        value = getattr(ep, f.name)
+        if isinstance(value, Mapping):
+            value = {k: value[k] for k in sorted(value)}
+            items = [(k, np.asarray(v)) for k, v in value.items()]
+        else:
+            items = [("", np.asarray(value) if isinstance(value, np.ndarray) else value)]
+        for k, v in items:
+            h.update(f"{f.name}/{k}:".encode())
+            h.update(v.tobytes() + str(v.dtype).encode() + str(v.shape).encode() if isinstance(v, np.ndarray)
+                     else repr(v).encode())
+    return h.hexdigest()
 
 
 def read_episodes(log_dir: str | os.PathLike, verify: bool = True) -> list[EpisodeArrays]:
@@ -471,18 +507,10 @@ def verify_log(log_dir: str | os.PathLike) -> LogReport:
     """
     log_dir = Path(log_dir)
     manifest = _require_manifest(log_dir)
-    problems = []
-    for shard in manifest["shards"]:
-        path = log_dir / shard["file"]
-        try:
-            table = _read_shard(path, shard, verify=True)
-            ids = [ep.episode_id for ep in _table_to_episodes(table, manifest, path)]
-            if ids != list(shard["episode_ids"]):
-                raise DataError(f"{path}: episode ids differ from the manifest's list")
-        except DataError as exc:
-            problems.append(str(exc))
+    problems = [str(exc) for _, exc in _bad_shards(log_dir, manifest)]
     if problems:
-        raise DataError(f"{len(problems)} bad shard(s) in {log_dir}:\n" + "\n".join(problems))
+        raise DataError(f"{len(problems)} bad shard(s) in {log_dir}:\n" + "\n".join(problems)
+                        + f"\n{recovery_hint(log_dir)}")
     listed = {shard["file"] for shard in manifest["shards"]}
     return LogReport(
         n_shards=len(manifest["shards"]),
@@ -491,6 +519,54 @@ def verify_log(log_dir: str | os.PathLike) -> LogReport:
         unlisted=sorted(p.name for p in log_dir.iterdir() if _SHARD_RE.match(p.name) and p.name not in listed),
         orphan_tmp=[p.name for p in _orphan_tmp_files(log_dir)],
     )
+
+
+def _bad_shards(log_dir: Path, manifest: Mapping[str, Any]) -> list[tuple[dict, DataError]]:
+    """(shard entry, error) for every listed shard that is missing, damaged or disagrees with the manifest."""
+    bad = []
+    for shard in manifest["shards"]:
+        path = log_dir / shard["file"]
+        try:
+            table = _read_shard(path, shard, verify=True, hint=False)
+            ids = [ep.episode_id for ep in _table_to_episodes(table, manifest, path)]
+            if ids != list(shard["episode_ids"]):
+                raise DataError(f"{path}: episode ids differ from the manifest's list")
+        except DataError as exc:
+            bad.append((shard, exc))
+    return bad
+
+
+def repair_log(log_dir: str | os.PathLike) -> list[str]:
+    """Drop every bad listed shard (missing, failing its checksum, unreadable) from the manifest, so that the
+    command that wrote the log collects its episodes again on its next run (resume); the good shards stay as
+    they are. A bad shard's file is renamed to ``<file>.bad`` (kept for inspection, never read). The manifest is
+    rewritten atomically.
+
+    Returns:
+        messages naming each dropped shard, its episode count and why (empty: nothing to repair).
+
+    Raises:
+        FileNotFoundError: no manifest in ``log_dir``.
+        DataError: the manifest itself is unreadable (delete the log directory and rerun, nothing can be kept).
+    """
+    log_dir = Path(log_dir)
+    manifest = _require_manifest(log_dir)
+    bad = _bad_shards(log_dir, manifest)
+    if not bad:
+        return []
+    dropped = {id(shard) for shard, _ in bad}
+    manifest = dict(manifest)
+    manifest["shards"] = [s for s in manifest["shards"] if id(s) not in dropped]
+    manifest["n_episodes"] = sum(s["n_episodes"] for s in manifest["shards"])
+    manifest["n_rows"] = sum(s["n_rows"] for s in manifest["shards"])
+    atomic_write_json(log_dir / MANIFEST, manifest)
+    messages = []
+    for shard, exc in bad:
+        path = log_dir / shard["file"]
+        if path.exists():
+            os.replace(path, path.with_name(path.name + ".bad"))
+        messages.append(f"dropped {shard['file']} ({shard['n_episodes']} episodes): {exc}")
+    return messages
 
 
 # ------------------------------------------------------------------------------------------------ plain tables

@@ -3,11 +3,13 @@
 Every write goes to a temporary file in the destination's directory, is flushed and fsynced, then moved into
 place with ``os.replace`` (atomic on POSIX), so a reader sees either the old file or the new one, never half of
 one. Temporary files are named ``.<name>.<random>.tmp``; ``TMP_SUFFIX`` lets callers recognise orphans left by a
-killed writer.
+killed writer. A write that fails (a full disk, a read-only folder) raises :class:`WriteError` naming the file,
+after removing its temporary file.
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
@@ -16,6 +18,12 @@ from pathlib import Path
 from typing import Any, Callable
 
 TMP_SUFFIX = ".tmp"
+_NO_SPACE = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+
+
+class WriteError(OSError):
+    """A file could not be written (e.g. the disk is full). The message names the file; the destination was left
+    as it was (old file or none) and the temporary file was removed, so earlier outputs stay complete."""
 
 
 def _default_mode() -> int:
@@ -41,6 +49,15 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
             os.fsync(fh.fileno())
         os.chmod(tmp, _default_mode())
         os.replace(tmp, path)
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        code = exc.errno if exc.errno is not None else (errno.ENOSPC if "No space left" in str(exc) else None)
+        why = exc.strerror or str(exc)
+        if code in _NO_SPACE:
+            raise WriteError(code, f"{path}: not written, the disk is full ({why}); it was left as it was and the "
+                                   f"files written before are complete: free space on {path.parent} and rerun "
+                                   "the command (it resumes)") from exc
+        raise WriteError(code, f"{path}: not written ({type(exc).__name__}: {why}); it was left as it was") from exc
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

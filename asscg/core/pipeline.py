@@ -249,6 +249,7 @@ def _collect(run: Run, log_dir: Path, tasks: list, desc: str) -> list[EpisodeArr
                     log.warning("episode %s failed and is not logged: %s", ep.episode_id, ep.result.reason)
                     continue
                 writer.add(arrays)
+            writer.flush()  # each batch is on disk before the next starts: a kill loses one batch at most
     if n_failed:
         log.warning("%s: %d episodes failed", desc, n_failed)
     wanted = {eid for t in tasks for eid in _episode_ids(t)}
