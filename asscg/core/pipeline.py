@@ -184,7 +184,7 @@ class Run:
         self.action_names = list(self.space.members)
         self.executor = executor or make_executor(cfg.executor, cfg.workers)
         self.models_dir = self.out / "models"
-        self.stages = StageBook(self.out, to_dict(self.cfg), force)
+        self.stages = StageBook(self.out, stage_config(self.cfg), force)
         save_resolved(self.cfg, self.out)
 
     def close(self) -> None:
@@ -215,6 +215,20 @@ class Run:
 
     def ckpt(self, row: str, seed: int) -> Path:
         return self.models_dir / f"{row}_seed{seed}"
+
+
+_FAULT_FIELDS = ("fault_rate", "fault_kind", "fault_delay_s", "fault_seed")
+
+
+def stage_config(cfg: PipelineConfig) -> dict[str, Any]:
+    """The config as stage records see it: fault-drill settings at their defaults are left out, so folders made
+    before those options existed stay reusable (a drill's settings are recorded and kept apart)."""
+    data = to_dict(cfg)
+    default = RuntimeConfig()
+    for name in _FAULT_FIELDS:
+        if getattr(cfg.runtime, name) == getattr(default, name):
+            data["runtime"].pop(name, None)
+    return data
 
 
 def _runtime_dict(rt: RuntimeConfig) -> dict[str, Any]:
@@ -439,7 +453,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         stems = [(s, run.ckpt(row, s)) for s in run.cfg.train.seeds if run.ckpt(row, s).with_suffix(".json").exists()]
         if not stems:
             continue
-        book = StageBook(run.models_dir.parent, to_dict(run.cfg))
+        book = StageBook(run.models_dir.parent, stage_config(run.cfg))
         for _, stem in stems:  # fail here, with the mismatch named, rather than inside a worker
             check_gate(run, stem)
             book.check(stem.name, SFT_KEYS if row == "sft" else RL_KEYS)

@@ -69,3 +69,15 @@ def test_slow_planner_past_its_timeout_falls_back(tmp_path):
     # all 4 x 20 frames issue a call, each abandoned at the timeout, each frame Drops
     assert row["slow_fallback_reasons"] == {"timeout": 80} and row["slow_fallbacks"] == 80
     assert row["score"] == rows["always"]["score"]
+
+
+def test_default_fault_settings_stay_out_of_stage_records():
+    """Folders made before the fault options existed stay reusable; a drill's settings are kept apart."""
+    import dataclasses
+
+    from asscg.core.pipeline import PipelineConfig, stage_config
+
+    cfg = PipelineConfig()
+    assert not any(k.startswith("fault_") for k in stage_config(cfg)["runtime"])
+    drill = dataclasses.replace(cfg, runtime=RuntimeConfig(fault_rate=0.1))
+    assert stage_config(drill)["runtime"]["fault_rate"] == 0.1
