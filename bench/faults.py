@@ -2,7 +2,7 @@
 
 1. **Slow-planner faults** (nuplan_like, the fast-slow planner under one fixed schedule, default ``every_5``, on the
    first hard20 scene of each type: 14 scenes). The slow planner raises on 10 % and on 50 % of its calls, and
-   exceeds ``runtime.timeout_s`` on 50 % (it first sleeps ``fault_delay_s``). Faults go through the public runtime
+   exceeds ``runtime.timeout_s`` (0.5 s) on 50 % (it returns ``fault_delay_s`` = 1 s late). Faults go through the public runtime
    options (``runtime.fault_rate / fault_kind / fault_delay_s``, ``asscg.core.runtime``), the path a real failure
    takes: each failed call falls back to Cache within the reuse age, else Drop. Reported per condition: episodes
    completed, the row's ``slow_fallbacks``, its score and the cost against the fault-free run. The timeout row
@@ -43,7 +43,7 @@ CONDITIONS = {  # name -> runtime overrides
     "fault-free": {},
     "raise 10 %": {"fault_rate": 0.1, "fault_kind": "raise"},
     "raise 50 %": {"fault_rate": 0.5, "fault_kind": "raise"},
-    "timeout 50 %": {"fault_rate": 0.5, "fault_kind": "delay", "fault_delay_s": 0.5, "timeout_s": 0.25},
+    "timeout 50 %": {"fault_rate": 0.5, "fault_kind": "delay", "fault_delay_s": 1.0, "timeout_s": 0.5},
 }
 
 
@@ -141,7 +141,8 @@ def kill_drill(work: Path, reference: dict, seed: int) -> dict:
         proc.send_signal(signal.SIGKILL)
         code = proc.wait()
         kills.append({"after_episodes": _n_logged(log_dir), "killed": code == -signal.SIGKILL})
-    assert _collect(out, "executor=local", "workers=1", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).wait() == 0
+    resumed = _collect(out, "executor=local", "workers=1", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    assert resumed.wait() == 0
     return {"kills": kills, **_compare(_log_state(log_dir), reference)}
 
 
@@ -192,11 +193,13 @@ def print_tables(res: dict) -> None:
     s = res.get("slow_faults")
     if s:
         print(f"\nSlow-planner faults: nuplan_like fast-slow planner, {s['policy']}, {s['split']}, {s['scenes']}")
-        print("| condition | episodes completed | slow fallbacks | score | cost vs fault-free |")
-        print("|---|---:|---:|---:|---:|")
+        print("| condition | episodes completed | slow fallbacks (by reason) | query % | score | cost vs fault-free |")
+        print("|---|---:|---:|---:|---:|---:|")
         for name, r in s["rows"].items():
-            print(f"| {name} | {r['n_scenes'] - r['n_failed']}/{r['n_scenes']} | {r['slow_fallbacks']} | "
-                  f"{r['score']:.2f} | {r['score_cost']:+.2f} |")
+            why = ", ".join(f"{k} {v}" for k, v in r["slow_fallback_reasons"].items())
+            print(f"| {name} | {r['n_scenes'] - r['n_failed']}/{r['n_scenes']} | {r['slow_fallbacks']}"
+                  f"{f' ({why})' if why else ''} | {100 * r['query_rate']:.1f} | {r['score']:.2f} | "
+                  f"{r['score_cost']:+.2f} |")
     drills = [(k, res[k]) for k in ("sigkill_x3", "ray_worker_killed", "disk_full") if k in res]
     if drills:
         print("\nCollection drills (synthetic collect, 24 episodes in 12 shards) against an uninterrupted run:")

@@ -66,7 +66,8 @@ def _results(path, bench="synthetic", rows=("always", "never")):
         {"policy": r, "score": 50.0 + i, "query_rate": 0.5, "action_ratio": {}, "components": {},
          "latency_ms_per_frame": 1.0, "per_type": {}, "n_scenes": 1,
          "avg_query_interval": 2.0, "score_std": 0.0, "seeds": [0], "gate_ms_per_frame": 0.1, "slow_ms_per_call": 1.0,
-         "slow_calls_per_scene": 1.0, "n_failed": 0, "failures": [], "privileged": False, "learned": False} for i, r in enumerate(rows)]}))
+         "slow_calls_per_scene": 1.0, "n_failed": 0, "failures": [], "privileged": False, "learned": False}
+        for i, r in enumerate(rows)]}))
     return str(path)
 
 

@@ -13,8 +13,8 @@ else DROP, and records the reason (``FrameRecord.slow_error``; result rows count
 
 Fault drills (``bench/faults.py``): ``fault_rate`` > 0 makes that fraction of slow calls fail on purpose, through
 the same path a real failure takes. ``fault_kind="raise"`` raises :class:`InjectedFault` instead of calling the
-slow planner; ``fault_kind="delay"`` sleeps ``fault_delay_s`` before calling it, so with a smaller ``timeout_s``
-the call times out. Which calls fail is a pure function of (``fault_seed``, episode id, frame), so a drill gives the
+slow planner; ``fault_kind="delay"`` calls it, then sleeps ``fault_delay_s`` before returning, so with a smaller
+``timeout_s`` the call times out. Which calls fail is a pure function of (``fault_seed``, episode id, frame), so a drill gives the
 same episodes on every executor. Real runs leave ``fault_rate`` at 0.
 """
 
@@ -47,7 +47,7 @@ class RuntimeConfig:
         timeout_s: stop waiting for a slow call after this long [s]; None waits forever.
         max_reuse_age: largest age [frames] at which cached guidance may be used; None = unlimited.
         fault_rate: fraction [0, 1] of slow calls a fault drill makes fail (0 = none: real runs).
-        fault_kind: "raise" (the call raises ``InjectedFault``) or "delay" (it first sleeps ``fault_delay_s``).
+        fault_kind: "raise" (the call raises ``InjectedFault``) or "delay" (it returns ``fault_delay_s`` late).
         fault_delay_s: extra wall time of a delayed call [s] (``fault_kind="delay"``).
         fault_seed: seed of the drill's choice of failing calls.
     """
@@ -96,8 +96,11 @@ def with_fault(config: RuntimeConfig, fn: Callable[[], Guidance], key: str, fram
         return failing
 
     def delayed() -> Guidance:
+        # compute first, then wait: an abandoned call only sleeps on its orphan thread, it does not run the slow
+        # planner concurrently with the loop's next frames
+        guidance = fn()
         time.sleep(config.fault_delay_s)
-        return fn()
+        return guidance
     return delayed
 
 

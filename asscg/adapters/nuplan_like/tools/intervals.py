@@ -396,9 +396,8 @@ def analyse_scenes(scenes: Sequence[Scenario], out: str | Path, cfg: IntervalCon
     try:
         for i in range(0, len(todo), chunk):
             batch = todo[i:i + chunk]
-            for sc, d in zip(batch, ex.map(_analyse_one, [(sc, want, known.get(sc.scene_id), *([suite] if suite else []))
-                                                           for sc in batch],
-                                           desc=f"intervals {len(done)}/{len(scenes)}")):
+            jobs = [(sc, want, known.get(sc.scene_id), *([suite] if suite else [])) for sc in batch]
+            for sc, d in zip(batch, ex.map(_analyse_one, jobs, desc=f"intervals {len(done)}/{len(scenes)}")):
                 atomic_write_json(_scene_path(out, sc.scene_id), d)
                 done[sc.scene_id] = _from_dict(d)
     finally:
