@@ -6,8 +6,9 @@
    options (``runtime.fault_rate / fault_kind / fault_delay_s``, ``asscg.core.runtime``), the path a real failure
    takes: each failed call falls back to Cache within the reuse age, else Drop. Reported per condition: episodes
    completed, the row's ``slow_fallbacks``, its score and the cost against the fault-free run. The timeout row
-   fails the same calls as the 50 % raise row (the choice is a function of the episode and frame only), so equal
-   scores confirm that a timed-out call is handled exactly like one that raised.
+   fails the same calls as the 50 % raise row (the choice is a function of the episode and frame only), so it
+   differs from it only by real calls that exceed the timeout on a loaded machine; the control row (the same
+   timeout, nothing injected) counts those.
 2. **SIGKILL x 3, then resume** (synthetic ``asscg collect``, local executor): killed at three random points
    (after 1-3 more shards, plus 0-0.5 s), then run to the end; compared with an uninterrupted run by episode ids,
    rows (``asscg.core.data.episode_digest``) and shard checksums.
@@ -44,6 +45,8 @@ CONDITIONS = {  # name -> runtime overrides
     "raise 10 %": {"fault_rate": 0.1, "fault_kind": "raise"},
     "raise 50 %": {"fault_rate": 0.5, "fault_kind": "raise"},
     "timeout 50 %": {"fault_rate": 0.5, "fault_kind": "delay", "fault_delay_s": 1.0, "timeout_s": 0.5},
+    # control: the same timeout, nothing injected: real calls slower than 0.5 s on this machine
+    "timeout only (control)": {"timeout_s": 0.5},
 }
 
 

@@ -72,8 +72,8 @@ def test_collect_killed_three_times_then_resumed_is_exact(tmp_path, reference):
     assert digests(log_dir) == reference
 
 
-@pytest.mark.skipif(importlib.util.find_spec("ray") is None,
-                    reason="ray extra not installed")
+@pytest.mark.slow  # Ray's start-up alone is about 15 s on 2 shared cores; test_cli checks Ray rows == local rows
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray extra not installed")
 def test_killed_ray_worker_gives_the_local_rows(tmp_path, reference):
     """A Ray worker SIGKILLed while it runs an episode: Ray retries the task, the rows equal the local run's."""
 
