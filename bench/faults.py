@@ -2,7 +2,7 @@
 
 1. **Slow-planner faults** (nuplan_like, the fast-slow planner under one fixed schedule, default ``every_5``, on the
    first hard20 scene of each type: 14 scenes). The slow planner raises on 10 % and on 50 % of its calls, and
-   exceeds ``runtime.timeout_s`` (0.5 s) on 50 % (it returns ``fault_delay_s`` = 1 s late). Faults go through the public runtime
+   exceeds ``runtime.timeout_s`` (``--timeout-s``, 0.5 s) on 50 % (it returns twice that late). Faults go through the public runtime
    options (``runtime.fault_rate / fault_kind / fault_delay_s``, ``asscg.core.runtime``), the path a real failure
    takes: each failed call falls back to Cache within the reuse age, else Drop. Reported per condition: episodes
    completed, the row's ``slow_fallbacks``, its score and the cost against the fault-free run. The timeout row
@@ -44,9 +44,9 @@ CONDITIONS = {  # name -> runtime overrides
     "fault-free": {},
     "raise 10 %": {"fault_rate": 0.1, "fault_kind": "raise"},
     "raise 50 %": {"fault_rate": 0.5, "fault_kind": "raise"},
-    "timeout 50 %": {"fault_rate": 0.5, "fault_kind": "delay", "fault_delay_s": 1.0, "timeout_s": 0.5},
-    # control: the same timeout, nothing injected: real calls slower than 0.5 s on this machine
-    "timeout only (control)": {"timeout_s": 0.5},
+    "timeout 50 %": {"fault_rate": 0.5, "fault_kind": "delay"},  # + timeout_s, fault_delay_s = 2 x timeout_s
+    # control: the same timeout, nothing injected: counts real calls slower than the timeout on this machine
+    "timeout only (control)": {},
 }
 
 
@@ -65,6 +65,9 @@ def slow_faults(args, work: Path) -> dict:
         Path(split).write_text(json.dumps(data))
     rows = {}
     for name, runtime in CONDITIONS.items():
+        if name.startswith("timeout"):
+            runtime = {**runtime, "timeout_s": args.timeout_s,
+                       **({"fault_delay_s": 2 * args.timeout_s} if runtime.get("fault_kind") == "delay" else {})}
         overrides = [f"executor={args.executor}", f"workers={args.workers}", "eval.max_per_type=1"] + [
             f"runtime.{k}={v}" for k, v in runtime.items()]
         cfg = load_config(PipelineConfig, ROOT / "configs" / "nuplan_like" / "quick.yaml", overrides)
@@ -230,6 +233,9 @@ def main() -> None:
     parser.add_argument("--policy", default="every_5", help="the fixed schedule row of the slow-fault runs")
     parser.add_argument("--types", type=int, default=None,
                         help="only the first N scenario types' first hard20 scene (default: all 14)")
+    parser.add_argument("--timeout-s", type=float, default=0.5,
+                        help="runtime.timeout_s of the timeout rows [s]; the injected delay is twice it. Leave a "
+                             "margin over the slow planner's real call time (0.17 s at load 6 on 2 cores)")
     parser.add_argument("--executor", default="local")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=18, help="seed of the random kill points")
