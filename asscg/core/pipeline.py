@@ -27,7 +27,7 @@ from .config import save_resolved, to_dict
 from .data import RolloutWriter, completed_episode_ids, read_episodes
 from .executor import Executor, WorkerError, make_executor
 from .gate import GateConfig, GateNetwork
-from .policies import MissingSignal
+from .policies import MissingSignal, check_policy_name
 from .protocols import Scenario
 from .records import EpisodeArrays, EpisodeRecord
 from .report import aggregate, flag_collapse, write_results
@@ -187,7 +187,7 @@ class Run:
         self.action_names = list(self.space.members)
         self.executor = executor or make_executor(cfg.executor, cfg.workers)
         self.models_dir = self.out / "models"
-        self.stages = StageBook(self.out, to_dict(self.cfg), force)
+        self.stages = StageBook(self.out, stage_config(self.cfg), force)
         save_resolved(self.cfg, self.out)
 
     def close(self) -> None:
@@ -218,6 +218,20 @@ class Run:
 
     def ckpt(self, row: str, seed: int) -> Path:
         return self.models_dir / f"{row}_seed{seed}"
+
+
+_FAULT_FIELDS = ("fault_rate", "fault_kind", "fault_delay_s", "fault_seed")
+
+
+def stage_config(cfg: PipelineConfig) -> dict[str, Any]:
+    """The config as stage records see it: fault-drill settings at their defaults are left out, so folders made
+    before those options existed stay reusable (a drill's settings are recorded and kept apart)."""
+    data = to_dict(cfg)
+    default = RuntimeConfig()
+    for name in _FAULT_FIELDS:
+        if getattr(cfg.runtime, name) == getattr(default, name):
+            data["runtime"].pop(name, None)
+    return data
 
 
 def _runtime_dict(rt: RuntimeConfig) -> dict[str, Any]:
@@ -252,6 +266,7 @@ def _collect(run: Run, log_dir: Path, tasks: list, desc: str) -> list[EpisodeArr
                     log.warning("episode %s failed and is not logged: %s", ep.episode_id, ep.result.reason)
                     continue
                 writer.add(arrays)
+            writer.flush()  # each batch is on disk before the next starts: a kill loses one batch at most
     if n_failed:
         log.warning("%s: %d episodes failed", desc, n_failed)
     wanted = {eid for t in tasks for eid in _episode_ids(t)}
@@ -391,6 +406,25 @@ def schedule_oracle(run: Run, episodes: Sequence[EpisodeRecord]) -> list[Episode
     return list(best.values())
 
 
+def slow_fallbacks(episodes: Sequence[EpisodeRecord]) -> dict[str, Any]:
+    """Result-row fields counting slow calls that failed (exception or timeout) and fell back to Cache within the
+    reuse age, else Drop: ``slow_fallbacks`` (frames), ``slow_fallbacks_per_scene`` and ``slow_fallback_reasons``
+    (count per reason: the exception's type, or "timeout"). Timeouts depend on wall time; the rest on seeds."""
+    reasons: dict[str, int] = {}
+    for ep in episodes:
+        for f in ep.frames:
+            if f.slow_error:
+                kind = "timeout" if f.slow_error.startswith("timeout") else f.slow_error.split(":", 1)[0]
+                reasons[kind] = reasons.get(kind, 0) + 1
+    n = sum(reasons.values())
+    return {"slow_fallbacks": n, "slow_fallbacks_per_scene": n / max(len(episodes), 1),
+            "slow_fallback_reasons": dict(sorted(reasons.items()))}
+
+
+def _row(name: str, episodes: Sequence[EpisodeRecord], run: Run, **kw) -> dict[str, Any]:
+    return {**aggregate(name, episodes, run.action_names, run.space.costly, **kw), **slow_fallbacks(episodes)}
+
+
 def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | None = None,
              learned: Sequence[str] | None = None, planners: Sequence[str] | None = None,
              out_name: str = "results.json") -> dict[str, Any]:
@@ -404,6 +438,9 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
     if policies is None:  # the configured rows plus the suite's own (privileged) policies, e.g. an optimum
         policies = list(e.policies) + [p for p in run.suite.extra_policies if p not in e.policies]
     policies = list(policies)
+    for name in policies:  # a misspelt row fails here, in one line, before any episode runs
+        if name != ORACLE:
+            check_policy_name(name, tuple(run.suite.extra_policies))
     learned = list(e.learned if learned is None else learned)
     planners = list(e.planners if planners is None else planners)
     rows: list[dict[str, Any]] = []
@@ -414,12 +451,12 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         tasks = [run.task(PolicySpec("fixed", "never"), sc, seed=0, rollout=0, adapter=adapter, save=name)
                  for sc in scenes]
         eps = run.run(tasks, f"eval {name}")
-        rows.append(aggregate(name, eps, run.action_names, run.space.costly, privileged=privileged))
+        rows.append(_row(name, eps, run, privileged=privileged))
     for row in learned:
         stems = [(s, run.ckpt(row, s)) for s in run.cfg.train.seeds if run.ckpt(row, s).with_suffix(".json").exists()]
         if not stems:
             continue
-        book = StageBook(run.models_dir.parent, to_dict(run.cfg))
+        book = StageBook(run.models_dir.parent, stage_config(run.cfg))
         for _, stem in stems:  # fail here, with the mismatch named, rather than inside a worker
             check_gate(run, stem)
             book.check(stem.name, SFT_KEYS if row == "sft" else RL_KEYS)
@@ -428,7 +465,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         eps = run.run(tasks, f"eval {row}")
         for ep, task in zip(eps, tasks):
             ep.meta["train_seed"] = task.rollout
-        rows.append(aggregate(row, eps, run.action_names, run.space.costly, learned=True))
+        rows.append(_row(row, eps, run, learned=True))
         flag_collapse(rows[-1], split)
     primary = next((r for r in reversed(rows) if r["policy"] in _LEARNED_PRIMARY), None)
     if primary is not None:
@@ -451,7 +488,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         if share in evaluated:
             log.info("eval %s: the schedule of row %r, its episodes reused", name, evaluated[share][0])
             eps = evaluated[share][1]
-            rows.append(aggregate(name, eps, run.action_names, run.space.costly))
+            rows.append(_row(name, eps, run))
             continue
         tasks = [run.task(spec, sc, seed=k, rollout=k, save=name) for k in range(n_seeds) for sc in scenes]
         try:
@@ -469,13 +506,12 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
             evaluated[share] = (name, eps)
         if spec.kind == "fixed" and not name.startswith("random"):
             schedule_eps.extend(eps)
-        rows.append(aggregate(name, eps, run.action_names, run.space.costly, privileged=spec.kind == "extra"))
+        rows.append(_row(name, eps, run, privileged=spec.kind == "extra"))
     if ORACLE in policies:
         if not schedule_eps:
             raise ValueError("eval.policies: 'oracle' picks per scene the best fixed schedule row; list at least "
                              "one (e.g. always, never, every_5)")
-        rows.append(aggregate(ORACLE, schedule_oracle(run, schedule_eps), run.action_names, run.space.costly,
-                              privileged=True))
+        rows.append(_row(ORACLE, schedule_oracle(run, schedule_eps), run, privileged=True))
     order = {name: i for i, name in enumerate(planners + policies + learned)}
     rows.sort(key=lambda r: order.get(r["policy"], len(order)))
     meta = {"n_scenes": len(scenes), "train_seeds": list(run.cfg.train.seeds), "space": run.space.name,
