@@ -9,9 +9,15 @@ are cached on disk, because the expert rollout is the expensive part:
     $ASSCG_CACHE (default ~/.cache/asscg) / nuplan_like / expert / <GENERATOR_VERSION> / <type>_<seed>.npz
 
 (written atomically: a temporary file in the same folder, then ``os.replace``). Delete the folder to recompute.
+The cache is keyed by the generator version only, not by the metrics' ``METRIC_VERSION``: a change of scoring
+conventions leaves the rollout itself (poses, attempt, rejections) as it was, and the expert log enters the
+score only through its centre positions (route and progress reference). Its ``acceleration_xy`` follows the
+convention of the code that wrote the file (files written before ``nm-2`` hold a d + v omega n); no metric
+reads it.
 
-Episode: ``reset(scenario, seed)`` -> first :class:`Observation`; ``step(plan)`` 150 times; ``score()`` builds the
-:class:`EpisodeStates` of frames 0..150 and the scene's ``LaneMap`` and calls the metrics' ``score_episode``.
+Episode: ``reset(scenario, seed)`` -> first :class:`Observation`; ``step(plan)`` 150 times; ``score()`` scores
+the world's history (the 150 states at planner calls, frames 0..149) against the expert's full log (frames
+0..150) in the scene's ``LaneMap`` with the metrics' ``score_states`` (the devkit's conventions, see there).
 The world is deterministic given the scene, so ``reset``'s rollout ``seed`` does not change it.
 """
 
@@ -188,11 +194,13 @@ class NuplanLikeBenchmark:
             return ScoreBreakdown(0.0, failed=True,
                                   reason=f"scene {world.scene_id}: episode incomplete ({max(world.frame, 0)}/"
                                          f"{world.n_frames} frames)")
-        result = score_states(world.episode_states(), world.lane_map(), self.expert_record(self.scenario).ego)
+        result = score_states(world.history_states(), world.lane_map(), self.expert_record(self.scenario).ego)
         components = dict(result.components)
         components["red_light_compliance"] = 0.0 if world.red_light_violations else 1.0
         components["background_collisions"] = float(len(world.background_collisions))
-        per_frame = {k: v[1:] for k, v in result.per_frame.items()}  # after each step (index 0: before the first)
+        # One value per step, the running value after it: the history's index 0 is before the first step; the
+        # state after the last step is not in the history, so the last step's value is the final one.
+        per_frame = {k: np.concatenate([v[1:], v[-1:]]) for k, v in result.per_frame.items()}
         return ScoreBreakdown(result.score, components, per_frame=per_frame)
 
     def save_episode(self, episode_record: Any, out_dir: str | os.PathLike) -> Path:

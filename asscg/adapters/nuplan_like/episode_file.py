@@ -1,20 +1,23 @@
 """Episode files: one closed-loop episode's per-frame states as Parquet (``DIR/episodes/*.parquet``).
 
 The schema (version :data:`SCHEMA_VERSION`) is documented in ``docs/nuplan_like.md``; in short, one row per
-recorded frame (the 2 s warm-up history, frames -20..-1, then the scored frames 0..150), with
+recorded frame (the 2 s warm-up history, frames -20..-1, then the episode's frames 0..150), with
 
-- ``frame`` (int32), ``time_s`` (float64, ``0.1 * frame``: 0 at the first planner decision), ``scored`` (bool,
-  ``frame >= 0``);
+- ``frame`` (int32), ``time_s`` (float64, ``0.1 * frame``: 0 at the first planner decision), ``scored`` (bool:
+  the states the planner was called at, frames 0..149 of a done episode, the history the metrics read; frame
+  150, the state after the last decision, is recorded but not scored, as in the devkit);
 - the ego: ``ego_rear_axle_{x,y}``, ``ego_center_{x,y}``, ``ego_heading``, ``ego_velocity_{x,y}`` and
-  ``ego_acceleration_{x,y}`` (world-frame vectors of the box centre), ``ego_yaw_rate``, ``ego_speed``,
-  ``ego_steering``, ``ego_length``, ``ego_width``, ``ego_rear_axle_to_center``;
+  ``ego_acceleration_{x,y}`` (world-frame vectors of the box centre; the acceleration as the devkit's bicycle
+  gives it, (a + r (omega^2 + alpha)) along the heading: what the metrics read), ``ego_yaw_rate``,
+  ``ego_speed``, ``ego_steering``, ``ego_length``, ``ego_width``, ``ego_rear_axle_to_center``;
 - the map context: ``ego_lane_id``, ``ego_on_route``, ``route_lane_ids`` (list<string>), ``speed_limit_mps``
   (the ego lane's limit), ``traffic_lights`` (list<struct<light_id, state>>);
 - ``agents``: list<struct<id, class, x, y, heading, vx, vy, length, width>>, every track of the scene;
 - ``plan_x`` / ``plan_y``: the planner trajectory tracked during the frame that ended at this row (null for the
   first row);
-- the running metric values ``metric_{ttc,lim,comf,coll,drivable,direct,prog}`` (value over frames 0..t; null for
-  warm-up rows and for failed episodes); the final score and components are in the metadata.
+- the running metric values ``metric_{ttc,lim,comf,coll,drivable,direct,prog}`` (value over the scored frames
+  0..t, so frame 150 repeats frame 149's, the final value; null for warm-up rows and for failed episodes); the
+  final score and components are in the metadata, with ``metric_version`` (the scoring conventions).
 
 Episode-level facts are JSON in the Parquet schema metadata under the key ``b"asscg"`` (see :func:`read_episode`).
 All positions [m], headings [rad] counter-clockwise from +x, velocities [m/s], accelerations [m/s^2], one world
@@ -33,11 +36,11 @@ import numpy as np
 
 from asscg.core.io import atomic_write
 
-from .metrics import expert_route_lane_ids, score_states
+from .metrics import METRIC_VERSION, expert_route_lane_ids, score_states
 from .world.scenarios import GENERATOR_VERSION
 from .world.states import AgentStates, EgoStates, EpisodeStates
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 1: every frame >= 0 scored (151 states), acceleration a d + v omega n (METRIC_VERSION nm-1)
 META_KEY = b"asscg"
 METRIC_COLUMNS = ("ttc", "lim", "comf", "coll", "drivable", "direct", "prog")
 
@@ -97,20 +100,22 @@ def episode_table(benchmark: Any, episode_record: Any = None):
     if world.done:
         rec = benchmark.expert_record(scenario)
         lane_map = world.lane_map()
-        scored = score_states(world.episode_states(), lane_map, rec.ego)
+        scored = score_states(world.history_states(), lane_map, rec.ego)
         metrics = {k: scored.per_frame[k] for k in METRIC_COLUMNS}
         final = {"score": scored.score, "components": dict(scored.components), "expert_attempt": int(rec.attempt),
                  "expert_route_lane_ids": list(expert_route_lane_ids(lane_map, rec.ego))}
 
     cols: dict[str, list] = {name: [] for name in _schema().names}
     n_agents = len(world.agents)
+    history = {s.frame for s in world.history_snapshots()}
     for snap in snaps:
         cols["frame"].append(int(snap.frame))
         cols["time_s"].append(float(snap.frame) * 0.1)
-        cols["scored"].append(snap.frame >= 0)
+        cols["scored"].append(snap.frame in history)
+        acc = snap.ego_acc_devkit
         vals = {"rear_axle_x": snap.ego_rear[0], "rear_axle_y": snap.ego_rear[1], "center_x": snap.ego_center[0],
                 "center_y": snap.ego_center[1], "heading": snap.ego_heading, "velocity_x": snap.ego_vel[0],
-                "velocity_y": snap.ego_vel[1], "acceleration_x": snap.ego_acc[0], "acceleration_y": snap.ego_acc[1],
+                "velocity_y": snap.ego_vel[1], "acceleration_x": acc[0], "acceleration_y": acc[1],
                 "yaw_rate": snap.ego_yaw_rate, "speed": snap.ego_speed, "steering": snap.ego_steering,
                 "length": p.length, "width": p.width, "rear_axle_to_center": p.rear_axle_to_center}
         for k, v in vals.items():
@@ -132,8 +137,8 @@ def episode_table(benchmark: Any, episode_record: Any = None):
         cols["plan_y"].append(None if plan is None else plan[:, 1].astype(float).tolist())
         for k in METRIC_COLUMNS:
             v = metrics.get(k)
-            cols[f"metric_{k}"].append(None if v is None or snap.frame < 0 or snap.frame >= len(v)
-                                       else float(v[snap.frame]))
+            cols[f"metric_{k}"].append(None if v is None or snap.frame < 0
+                                       else float(v[min(snap.frame, len(v) - 1)]))
     assert all(len(v) == n for v in cols.values())
 
     result = _record_field(episode_record, "result")
@@ -142,6 +147,7 @@ def episode_table(benchmark: Any, episode_record: Any = None):
         "schema_version": SCHEMA_VERSION,
         "benchmark": "nuplan_like",
         "generator_version": GENERATOR_VERSION,
+        "metric_version": METRIC_VERSION,
         "episode_id": _record_field(episode_record, "episode_id", ""),
         "policy": _record_field(episode_record, "policy", ""),
         "rollout": _record_field(episode_record, "rollout", 0),
@@ -151,7 +157,7 @@ def episode_table(benchmark: Any, episode_record: Any = None):
         "attempt": int(setup.params.get("attempt", 0)),
         "split": getattr(scenario, "split", ""),
         "dt_s": 0.1,
-        "n_frames_scored": int(sum(1 for s in snaps if s.frame >= 0)),
+        "n_frames_scored": len(history),
         "done": bool(world.done),
         "failed": bool(_record_field(result, "failed", not world.done)),
         "reason": str(_record_field(result, "reason", "") or ""),
@@ -179,7 +185,7 @@ def _empty_table(episode_record: Any, why: str):
     result = _record_field(episode_record, "result")
     reason = str(_record_field(result, "reason", "") or "")
     meta = {"schema_version": SCHEMA_VERSION, "benchmark": "nuplan_like", "generator_version": GENERATOR_VERSION,
-            "episode_id": _record_field(episode_record, "episode_id", ""),
+            "metric_version": METRIC_VERSION, "episode_id": _record_field(episode_record, "episode_id", ""),
             "policy": _record_field(episode_record, "policy", ""),
             "rollout": _record_field(episode_record, "rollout", 0),
             "scene_id": _record_field(episode_record, "scene_id", ""),
@@ -232,7 +238,8 @@ def read_episode(path: str | Path):
 
 
 def episode_states_from_table(table):
-    """:class:`~asscg.adapters.nuplan_like.world.states.EpisodeStates` of the scored rows (frames 0..T-1)."""
+    """:class:`~asscg.adapters.nuplan_like.world.states.EpisodeStates` of the scored rows (the history: frames
+    0..149 of a done episode in schema 2; every frame >= 0 in schema 1)."""
     d = table.filter(table.column("scored")).to_pydict()
     a = lambda k: np.asarray(d[k], dtype=np.float64)  # noqa: E731
     t = np.asarray(d["frame"], dtype=np.float64) * 0.1

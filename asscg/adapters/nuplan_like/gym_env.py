@@ -94,7 +94,7 @@ class NuplanLikeEnv(gym.Env):
     def _score(self):
         if self._bench is not None:
             return self._bench.score()
-        return score_states(self.world.episode_states(), self.world.lane_map(), None)
+        return score_states(self.world.history_states(), self.world.lane_map(), None)
 
 
 def action_to_trajectory(action: np.ndarray, obs) -> Trajectory:

@@ -15,13 +15,14 @@ from .direction import driving_direction_compliance
 from .drivable import drivable_area_compliance
 from .geometry import boxes_overlap, segment_intersects_box
 from .progress import ego_is_making_progress, ego_progress_along_expert_route, expert_route_lane_ids, progress_ratio
-from .score import (COMPONENT_KEYS, PER_FRAME_KEYS, EpisodeScore, aggregate, combine, score_episode, score_states,
-                    shaping_terms)
+from .score import (COMPONENT_KEYS, METRIC_VERSION, PER_FRAME_KEYS, EpisodeScore, aggregate, combine, score_episode,
+                    score_states, shaping_terms)
 from .speed_limit import speed_limit_compliance
 from .ttc import time_to_collision, time_to_collision_within_bound
 
 __all__ = [
-    "COMPONENT_KEYS", "PER_FRAME_KEYS", "Collision", "EpisodeScore", "MetricResult", "RouteContext", "aggregate",
+    "COMPONENT_KEYS", "METRIC_VERSION", "PER_FRAME_KEYS", "Collision", "EpisodeScore", "MetricResult",
+    "RouteContext", "aggregate",
     "boxes_overlap", "combine", "drivable_area_compliance", "driving_direction_compliance", "ego_is_comfortable",
     "ego_is_making_progress", "ego_progress_along_expert_route", "expert_route_lane_ids", "filtered_comfort_signals",
     "find_collisions", "no_ego_at_fault_collisions", "progress_ratio", "route_context", "score_episode", "score_states",

@@ -14,7 +14,14 @@ yaw_acceleration   SG 2nd derivative of the unwrapped heading, window 5, poly 3 
 =================  ==========================================================================  ==============
 
 Filtering exactly as the devkit calls scipy: ``savgol_filter`` with its default ``mode="interp"``;
-derivatives use ``delta = mean dt``; results rounded to 8 decimals.
+derivatives use ``delta = mean dt``; results rounded to 8 decimals, and the jerk checks differentiate the
+filtered acceleration *after* it has been rounded to 8 decimals (``extract_ego_jerk`` calls
+``extract_ego_acceleration``, which rounds, then rounds its own derivative).
+
+Inputs, as the world hands them (the devkit's kinematic bicycle, :mod:`..world.ego`): the ego-frame centre
+acceleration is (a + r (omega^2 + alpha), 0) [m/s^2] (a the rear-axle acceleration, r the rear axle to centre
+distance [m], omega [rad/s] and alpha [rad/s^2] the yaw rate and acceleration), so the closed-loop
+``lat_acceleration`` check sees 0 at every frame, as the devkit's does.
 
 - The acceleration window 8 is even. Current scipy (>= 1.?, as installed) accepts even windows and fits each
   window about its half-sample centre (``pos = 3.5``), i.e. a half-sample time shift; we call scipy exactly as
@@ -25,12 +32,13 @@ derivatives use ``delta = mean dt``; results rounded to 8 decimals.
 - Short series: a check whose filter cannot run (N < 3, or N < 4 for the poly-3 yaw acceleration; the devkit
   would raise) is treated as passed.
 - |acceleration|: the devkit differentiates ``dynamic_car_state.acceleration`` (rear-axle acceleration
-  magnitude); we use the centre acceleration magnitude (differs by the omega^2 r and alpha r terms, r = rear axle
-  to centre).
+  magnitude, |a| under its bicycle); we use the centre acceleration magnitude |a + r (omega^2 + alpha)| (the
+  states carry no rear-axle acceleration), which differs by the r-terms.
 
-Running values: every filter here is linear, so the filtered series of the prefix 0..t is a fixed matrix times
-the prefix. The matrices are computed once per (length, window, order) and cached; for long prefixes only the
-last frames differ from the full-series result, so those are recomputed from the last ``_TAIL`` samples.
+Running values: every filter here is linear, so each stage's output for the prefix 0..t is a fixed matrix times
+its (rounded) input. The matrices are computed once per (length, window, order) and cached; for long prefixes
+only the last frames differ from the full-series result, so those are recomputed from the last ``_TAIL``
+samples.
 """
 
 from __future__ import annotations
@@ -71,16 +79,33 @@ def _sg(n: int, window: int, poly: int, deriv: int) -> np.ndarray | None:
 
 
 @lru_cache(maxsize=512)
-def _pipeline(name: str, n: int) -> tuple[np.ndarray | None, int]:
-    """(matrix [n, n] at delta = 1, derivative order) of check ``name`` for a series of length n."""
+def _pipeline(name: str, n: int) -> tuple[tuple[np.ndarray, ...] | None, int]:
+    """(stages, derivative order) of check ``name`` for a series of length n; None if a filter cannot run.
+
+    Each stage is an [n, n] matrix at delta = 1, and each stage's output is rounded to 8 decimals before the next
+    one reads it, as the devkit does: ``extract_ego_jerk`` differentiates the *rounded* output of
+    ``extract_ego_acceleration``. The derivative order scales the last stage by 1 / dt^order.
+    """
     if name in ("lon_acceleration", "lat_acceleration"):
-        return _sg(n, ACCEL_WINDOW, ACCEL_POLY, 0), 0
+        acc = _sg(n, ACCEL_WINDOW, ACCEL_POLY, 0)
+        return (None if acc is None else (acc,)), 0
     if name in ("jerk", "lon_jerk"):
         acc, der = _sg(n, ACCEL_WINDOW, ACCEL_POLY, 0), _sg(n, JERK_WINDOW, JERK_POLY, 1)
-        return (None if acc is None or der is None else der @ acc), 1
+        return (None if acc is None or der is None else (acc, der)), 1
     if name == "yaw_rate":
-        return _sg(n, YAW_WINDOW, 2, 1), 1
-    return _sg(n, YAW_WINDOW, 3, 2), 2
+        yaw = _sg(n, YAW_WINDOW, 2, 1)
+        return (None if yaw is None else (yaw,)), 1
+    yaw = _sg(n, YAW_WINDOW, 3, 2)
+    return (None if yaw is None else (yaw,)), 2
+
+
+def _filter(stages: tuple[np.ndarray, ...], x: np.ndarray, scale) -> np.ndarray:
+    """The stages applied to ``x`` [n] with the devkit's rounding after each; the last stage divided by ``scale``
+    (dt^order). Intermediate stages are derivative-free, so only the last one depends on dt."""
+    y = x
+    for mat in stages[:-1]:
+        y = np.round(mat @ y, 8)
+    return np.round(stages[-1] @ y / scale, 8)
 
 
 def comfort_signals(states: EpisodeStates) -> dict[str, np.ndarray]:
@@ -100,8 +125,8 @@ def filtered_comfort_signals(states: EpisodeStates) -> dict[str, np.ndarray | No
     dt = float(np.mean(np.diff(ts))) * 1e-6 if len(ts) > 1 else 1.0
     out = {}
     for name, x in raw.items():
-        mat, order = _pipeline(name, len(x))
-        out[name] = None if mat is None else np.round(mat @ x / dt**order, 8)
+        stages, order = _pipeline(name, len(x))
+        out[name] = None if stages is None else _filter(stages, x, dt**order)
     return out
 
 
@@ -111,15 +136,20 @@ def _within(values: np.ndarray, name: str) -> np.ndarray:
 
 
 @lru_cache(maxsize=64)
-def _head_stack(name: str, size: int) -> tuple[np.ndarray, np.ndarray]:
-    """([size, size, size] matrices of prefixes n = 1..size zero-padded, [size] bool: the filter can run)."""
-    stack, valid = np.zeros((size, size, size)), np.zeros(size, dtype=bool)
+def _head_stack(name: str, size: int) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+    """(per stage, [size, size, size] matrices of prefixes n = 1..size zero-padded; [size] bool: the filters can
+    run)."""
+    n_stages = 2 if name in ("jerk", "lon_jerk") else 1
+    stacks, valid = [np.zeros((size, size, size)) for _ in range(n_stages)], np.zeros(size, dtype=bool)
     for n in range(1, size + 1):
-        mat = _pipeline(name, n)[0]
-        if mat is not None:
-            stack[n - 1, :n, :n], valid[n - 1] = mat, True
-    stack.setflags(write=False)
-    return stack, valid
+        stages = _pipeline(name, n)[0]
+        if stages is not None:
+            for stack, mat in zip(stacks, stages):
+                stack[n - 1, :n, :n] = mat
+            valid[n - 1] = True
+    for stack in stacks:
+        stack.setflags(write=False)
+    return tuple(stacks), valid
 
 
 def _running_ok(name: str, x: np.ndarray, dt_prefix: np.ndarray) -> np.ndarray:
@@ -127,17 +157,27 @@ def _running_ok(name: str, x: np.ndarray, dt_prefix: np.ndarray) -> np.ndarray:
     n_total = len(x)
     order = _pipeline(name, 1)[1]
     head = min(n_total, _TAIL)
-    stack, valid = _head_stack(name, head)
-    values = np.round(stack @ x[:head] / dt_prefix[:head, None] ** order, 8)  # [prefix, frame]
+    stacks, valid = _head_stack(name, head)
+    values = np.broadcast_to(x[:head], (head, head))  # [prefix, frame]; each prefix's stack zeroes the rest
+    for stack in stacks[:-1]:
+        values = np.round(np.einsum("pij,pj->pi", stack, values), 8)
+    values = np.round(np.einsum("pij,pj->pi", stacks[-1], values) / dt_prefix[:head, None] ** order, 8)
     rows = np.arange(head)[None, :] < np.arange(1, head + 1)[:, None]
     ok = np.ones(n_total, dtype=bool)
     ok[:head] = (_within(values, name) | ~rows).all(axis=1) | ~valid
     if n_total > _TAIL:
-        mat = _pipeline(name, _TAIL)[0][_TAIL - _SETTLED:]  # the last rows of a window's filtered values
+        stages = _pipeline(name, _TAIL)[0]
         windows = np.lib.stride_tricks.sliding_window_view(x, _TAIL)[1:]  # prefixes n = _TAIL+1 .. T
+        for mat in stages[:-1]:
+            windows = np.round(windows @ mat.T, 8)
+        last = stages[-1][_TAIL - _SETTLED:]  # the last rows of a window's filtered values
         scale = dt_prefix[_TAIL:] ** order
-        tail_ok = _within(np.round(windows @ mat.T / scale[:, None], 8), name).all(axis=1)
-        full = _pipeline(name, n_total)[0] @ x
+        tail_ok = _within(np.round(windows @ last.T / scale[:, None], 8), name).all(axis=1)
+        full = x
+        full_stages = _pipeline(name, n_total)[0]
+        for mat in full_stages[:-1]:
+            full = np.round(mat @ full, 8)
+        full = full_stages[-1] @ full
         # the settled head of each prefix is the full series' filtered value (with that prefix's delta)
         settled = _within(np.round(full[None, :] / scale[:, None], 8), name)
         mask = np.arange(n_total)[None, :] < (np.arange(_TAIL + 1, n_total + 1) - _SETTLED)[:, None]

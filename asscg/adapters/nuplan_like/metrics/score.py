@@ -2,6 +2,9 @@
 
 S = 100 * NAC * DAC * EMP * DDC * (5 EP + 5 TTC + 4 SLC + 2 C) / 16 (devkit ``WeightedAverageMetricAggregator``
 with the CLS-R config; multipliers NAC, DAC, EMP, DDC; weighted EP, TTC, SLC, C).
+
+:data:`METRIC_VERSION` names the scoring conventions; a change that moves scores for the same recorded rollout
+bumps it, and what caches or stores scores (pool scores, episode files) is keyed by it.
 """
 
 from __future__ import annotations
@@ -23,6 +26,13 @@ from .drivable import drivable_area_compliance
 from .progress import ego_is_making_progress, ego_progress_along_expert_route, expert_route_lane_ids
 from .speed_limit import speed_limit_compliance
 from .ttc import time_to_collision_within_bound
+
+#: nm-1: 151 states scored against the 151-state expert log, centre acceleration a d + v omega n, the jerk
+#: filters composed without rounding in between. nm-2 (the devkit's conventions): the history handed to the
+#: metrics is the 150 states at planner calls (one fewer than the expert log), the centre acceleration is
+#: (a + r (omega^2 + alpha)) along the heading (lateral 0), and the filtered acceleration is rounded to 8 decimals
+#: before it is differentiated into jerk.
+METRIC_VERSION = "nm-2"
 
 MULTIPLIERS = ("no_ego_at_fault_collisions", "drivable_area_compliance", "ego_is_making_progress",
                "driving_direction_compliance")
@@ -97,6 +107,16 @@ def score_episode(states: EpisodeStates, lane_map: LaneMap, expert_route: Expert
 
 def score_states(states: EpisodeStates, lane_map: LaneMap, expert: EgoStates | None) -> ScoreBreakdown:
     """The nuplan_like scoring recipe, shared by the benchmark's ``score``, the episode files and their rescoring.
+
+    The conventions of what is handed in are the devkit's (:data:`METRIC_VERSION` nm-2):
+
+    - ``states`` is the episode's *history*, the states the planner was called at (frames 0..149 of a done
+      episode, ``NuplanLikeWorld.history_states``), and ``expert`` the expert's full log (frames 0..150,
+      ``NuplanLikeWorld.episode_states``), one state longer: the devkit's ``SimulationHistory`` has a sample per
+      planner call, N-1 for a scenario of N iterations, while ``scenario.get_expert_ego_trajectory`` has all N.
+    - the ego's ``acceleration_xy`` is the centre acceleration of the devkit's kinematic bicycle,
+      (a + r (omega^2 + alpha)) (cos h, sin h) [m/s^2] (rear-axle acceleration (a, 0) shifted to the centre;
+      lateral 0), as the world records it.
 
     The expert route is the chain of lanes the ``expert``'s driven states visit (:func:`expert_route_lane_ids`;
     ``None``: no expert route, progress ratio 1); :func:`score_episode` scores ``states`` against it. Returns the

@@ -12,18 +12,26 @@ from asscg.core.protocols import Scenario
 
 from ..benchmark import NuplanLikeBenchmark
 from ..episode_file import episode_states_from_table, read_episode
-from ..metrics import score_states
+from ..metrics import METRIC_VERSION, score_states
 from ..world.scenarios import GENERATOR_VERSION, generate
 from ..world.world import lane_map_from_lanes, sample_network
 
 
 def rescore_episode(path: str | Path, cache_dir: str | None = None) -> float:
     """Re-score an episode file: rebuild its scene's map from (type, seed, attempt), take the expert rollout from
-    the expert cache (computing it if absent), and apply the metrics to the file's states. Returns 0-100."""
+    the expert cache (computing it if absent), and apply the metrics to the file's states. Returns 0-100.
+
+    Raises ``ValueError`` for a file of another generator version (the scene cannot be rebuilt) or another
+    ``metric_version`` (its rows hold another convention's states)."""
     table, meta = read_episode(path)
     if meta.get("generator_version") != GENERATOR_VERSION:
         raise ValueError(f"{path}: generator_version {meta.get('generator_version')!r} differs from the code's "
                          f"{GENERATOR_VERSION!r}; the scene cannot be rebuilt")
+    version = meta.get("metric_version", "nm-1")  # files without it predate the version (schema 1)
+    if version != METRIC_VERSION:
+        raise ValueError(f"{path}: written under metric_version {version!r}, the code scores with "
+                         f"{METRIC_VERSION!r} (other states are scored, with another acceleration convention); "
+                         "its stored score cannot be reproduced: rerun the episode")
     setup = generate(meta["scenario_type"], int(meta["seed"]), int(meta["attempt"]))
     lane_map = lane_map_from_lanes(sample_network(setup), setup)
     bench = NuplanLikeBenchmark(cache_dir=cache_dir)

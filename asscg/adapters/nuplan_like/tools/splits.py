@@ -24,6 +24,7 @@ from asscg.core.runner import run_episode
 
 from ..benchmark import NuplanLikeBenchmark
 from ..manifests import DEFAULT_MANIFEST_DIR, SPLIT_SEED_BASE, seeds_split, write_manifest
+from ..metrics import METRIC_VERSION
 from ..paths import cache_root
 from ..planners import PlannerAdapter, make_planner
 from ..world.scenarios import GENERATOR_VERSION, SCENARIO_TYPES
@@ -56,9 +57,11 @@ def _evaluate_star(args):
 
 def pool_scores_path(planner: str = "idm", cache_dir: str | None = None) -> Path:
     """JSON-lines file of pool scores, one ``{"scenario_type", "seed", "score", "rejected"}`` per line, next to the
-    expert cache and keyed like it by :data:`GENERATOR_VERSION` (delete it after changing the ``planner``)."""
+    expert cache and keyed like it by :data:`GENERATOR_VERSION`, and by the metrics' :data:`METRIC_VERSION`
+    (scores of other conventions are not reused; delete the file after changing the ``planner``). Scores of
+    ``nm-1`` were kept in ``pool_scores/<GENERATOR_VERSION>/<planner>.jsonl``."""
     base = Path(cache_dir).parent if cache_dir else cache_root() / "nuplan_like"
-    return base / "pool_scores" / GENERATOR_VERSION / f"{planner}.jsonl"
+    return base / "pool_scores" / GENERATOR_VERSION / METRIC_VERSION / f"{planner}.jsonl"
 
 
 def _load_pool_scores(path: Path) -> dict[tuple[str, int], dict]:
@@ -134,7 +137,7 @@ def build_hard20(pool_per_type: int = 60, keep: int = 20, planner: str = "idm", 
     rejected = {t: sum(int(r["rejected"]) for r in rows if r["scenario_type"] == t) for t in types}
     return write_manifest(Path(out_dir or DEFAULT_MANIFEST_DIR) / "hard20.json", "hard20", chosen,
                           pool_per_type=pool_per_type, keep_per_type=keep, selected_by=planner,
-                          pool_seed_base=base, pool_rejections_per_type=rejected, pool_scores=scores)
+                          selected_by_metric_version=METRIC_VERSION, pool_seed_base=base, pool_rejections_per_type=rejected, pool_scores=scores)
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -8,6 +8,22 @@ The ego is a ``highway_env`` :class:`Vehicle` in ``road.vehicles``, so IDM/MOBIL
 Traps handled here (``reference/highway_env.md`` §2): speed is clamped to [0, max] (no reversing through
 ``MIN_SPEED = -40``), the acceleration and steering are bounded, and collision impacts do not teleport the ego
 (nuPlan keeps the ego on its controller after a collision; the metrics score the collision).
+
+Two accelerations of the box centre are recorded (world-frame vectors [m/s^2]; d = (cos h, sin h) the heading,
+n = (-sin h, cos h) its left normal, a [m/s^2] the rear-axle acceleration over the last propagation step,
+v [m/s] the speed, omega [rad/s] the yaw rate, alpha [rad/s^2] the yaw acceleration, r [m] the rear axle to
+centre distance):
+
+- :meth:`EgoVehicle.rigid_center_acceleration` = a d + v omega n (longitudinal plus centripetal; the
+  ``r``-terms of a rigid body left out). Planner observations carry it (and so do the ``navsim_like`` scenes
+  built from this world), unchanged by the convention below.
+- :meth:`EgoVehicle.center_acceleration` = (a + r (omega^2 + alpha)) d: nuPlan's convention, what the metrics
+  read. The devkit's kinematic bicycle (``simulation/controller/motion_model/kinematic_bicycle.py``) sets the
+  rear-axle acceleration to (a, 0) in the ego frame (lateral velocity and acceleration are 0 by the model's
+  assumption), and ``DynamicCarState.center_acceleration_2d`` (``common/actor_state/dynamic_car_state.py``,
+  ``get_acceleration_shifted``) shifts it to the centre by adding the displacement (r, 0) times
+  (omega^2 + alpha), where alpha = (omega_next - omega_prev) / dt over the propagation step. Its closed-loop
+  lateral acceleration is therefore exactly 0, and the longitudinal one carries r (omega^2 + alpha).
 """
 
 from __future__ import annotations
@@ -68,6 +84,7 @@ class EgoVehicle(Vehicle):
         self.steering = 0.0
         self.accel = 0.0
         self.yaw_rate = 0.0
+        self.yaw_accel = 0.0  # [rad/s^2] (yaw_rate - previous yaw_rate) / dt over the last propagation step
         self.accel_actual = 0.0
         self.target_speed = float(speed)  # read by MOBIL when it predicts the ego's reaction
         self.agent_id = "ego"
@@ -90,7 +107,9 @@ class EgoVehicle(Vehicle):
         v0 = self.speed
         v1 = float(np.clip(v0 + self.accel * dt, 0.0, p.max_speed))
         v_mid = 0.5 * (v0 + v1)
+        yaw_rate_prev = self.yaw_rate
         self.yaw_rate = v_mid * np.tan(self.steering) / p.wheelbase
+        self.yaw_accel = (self.yaw_rate - yaw_rate_prev) / dt
         h_mid = self.heading + 0.5 * self.yaw_rate * dt
         self.rear_xy = self.rear_xy + v_mid * dt * np.array([np.cos(h_mid), np.sin(h_mid)])
         self.heading = float(self.heading + self.yaw_rate * dt)
@@ -108,6 +127,14 @@ class EgoVehicle(Vehicle):
         return self.speed * d + self.yaw_rate * self.params.rear_axle_to_center * n
 
     def center_acceleration(self) -> np.ndarray:
+        """[2] centre acceleration as nuPlan's kinematic bicycle reports it (what the metrics read) [m/s^2]:
+        rear-axle acceleration (a, 0) shifted by r (omega^2 + alpha) along the heading; lateral part 0."""
+        d = np.array([np.cos(self.heading), np.sin(self.heading)])
+        r = self.params.rear_axle_to_center
+        return (self.accel_actual + r * (self.yaw_rate**2 + self.yaw_accel)) * d
+
+    def rigid_center_acceleration(self) -> np.ndarray:
+        """[2] a d + v omega n [m/s^2]: longitudinal plus centripetal acceleration (planner observations)."""
         d = np.array([np.cos(self.heading), np.sin(self.heading)])
         n = np.array([-d[1], d[0]])
         return self.accel_actual * d + self.speed * self.yaw_rate * n

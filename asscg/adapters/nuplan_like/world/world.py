@@ -4,7 +4,16 @@ Timing (``reference/highway_env.md`` §1.2): frames are 0.1 s; ``simulation_freq
 multiple of 10) and sub-steps are counted here, never through highway-env's ``duration``/``truncated``. World time
 starts at the 2 s warm-up: frames -20..-1 run under the warm-up controller (an IDM lane follower along the route),
 frame 0 is the first planner decision, and :data:`N_FRAMES` = 150 decisions follow. States are recorded at every
-frame boundary (frames -20..150), so planners get 2 s of history and the metrics get 151 states.
+frame boundary (frames -20..150), so planners get 2 s of history.
+
+What the metrics get follows nuplan-devkit (``simulation/simulation.py``, ``history/simulation_history.py``):
+its ``SimulationHistory`` holds one sample per planner call, the ego state the planner was called at, so it has
+one state fewer than the expert log (all N scenario iterations): the state reached after the last decision is
+not in it. Here :meth:`NuplanLikeWorld.history_states` = frames 0..149 (150 states, one per decision) is what
+the episode is scored on, and :meth:`NuplanLikeWorld.episode_states` = frames 0..150 (151 states) is a full log,
+what an expert rollout provides as the progress reference. The ego acceleration in those states is the devkit
+bicycle's (:mod:`.ego`: centre acceleration (a + r (omega^2 + alpha)) along the heading [m/s^2], lateral 0);
+planner observations keep the rigid-body one (a d + v omega n).
 
 Background collisions (two non-ego objects overlapping) are recorded with their distance to the ego; the
 scenario suite rejects scenes that have one within :data:`REJECT_RADIUS_M` of the ego.
@@ -112,7 +121,8 @@ class FrameSnapshot:
     ego_heading: float
     ego_speed: float
     ego_vel: np.ndarray
-    ego_acc: np.ndarray
+    ego_acc: np.ndarray  # rigid-body a d + v omega n [m/s^2]: what planner observations carry
+    ego_acc_devkit: np.ndarray  # (a + r (omega^2 + alpha)) d [m/s^2]: nuPlan's convention, what the metrics read
     ego_yaw_rate: float
     ego_steering: float
     ego_lane: str
@@ -234,13 +244,20 @@ class NuplanLikeWorld:
         lights = {lt.light_id: lt.state_at(self.time_s) for lt in self.setup.lights}
         self.snapshots.append(FrameSnapshot(
             self.frame, self.time_s, e.rear_xy.copy(), e.position.copy(), float(e.heading), float(e.speed),
-            e.center_velocity(), e.center_acceleration(), float(e.yaw_rate), float(e.steering),
+            e.center_velocity(), e.rigid_center_acceleration(), e.center_acceleration(), float(e.yaw_rate),
+            float(e.steering),
             lane_id(e.lane_index), xy, hd, vel, lights, None if plan is None else plan.xy.copy()))
 
     # -- views -----------------------------------------------------------------------------------------------------
     def episode_snapshots(self) -> list[FrameSnapshot]:
-        """Snapshots of frames 0..current (the scored part of the episode)."""
+        """Snapshots of frames 0..current (the episode's full log: the state before each decision and the state
+        after the last one)."""
         return [s for s in self.snapshots if s.frame >= 0]
+
+    def history_snapshots(self) -> list[FrameSnapshot]:
+        """Snapshots of frames 0..current-1: the states the planner was called at (one per decision taken), the
+        devkit's ``SimulationHistory``. The last recorded state (after the last decision) is not among them."""
+        return [s for s in self.snapshots if 0 <= s.frame < self.frame]
 
     def light_states(self) -> dict[str, str]:
         return {lt.light_id: lt.state_at(self.time_s) for lt in self.setup.lights}
@@ -266,12 +283,13 @@ def lane_map_from_lanes(lanes: dict[str, LaneGeom], setup: SceneSetup):
 
 
 def states_from_snapshots(snaps: list[FrameSnapshot], world: "NuplanLikeWorld"):
-    """:class:`~asscg.adapters.nuplan_like.world.states.EpisodeStates` of the given snapshots (frame order)."""
+    """:class:`~asscg.adapters.nuplan_like.world.states.EpisodeStates` of the given snapshots (frame order); the
+    ego's acceleration is the devkit convention's (``FrameSnapshot.ego_acc_devkit``)."""
     p = world.ego.params
     t = np.array([s.frame * DT for s in snaps])
     ego = EgoStates(t, np.array([s.ego_rear for s in snaps]), np.array([s.ego_center for s in snaps]),
                     np.array([s.ego_heading for s in snaps]), np.array([s.ego_vel for s in snaps]),
-                    np.array([s.ego_acc for s in snaps]), np.array([s.ego_yaw_rate for s in snaps]), p.length,
+                    np.array([s.ego_acc_devkit for s in snaps]), np.array([s.ego_yaw_rate for s in snaps]), p.length,
                     p.width, p.rear_axle_to_center)
     m = len(world.agents)
     if m == 0:
@@ -293,8 +311,16 @@ def _lane_map(self):
 
 
 def _episode_states(self):
+    """EpisodeStates of frames 0..current (the full log; an expert rollout's is the progress reference)."""
     return states_from_snapshots(self.episode_snapshots(), self)
+
+
+def _history_states(self):
+    """EpisodeStates of frames 0..current-1, the states at planner calls: what an episode is scored on (150
+    states once done, one fewer than the expert log's 151, as in the devkit)."""
+    return states_from_snapshots(self.history_snapshots(), self)
 
 
 NuplanLikeWorld.lane_map = _lane_map
 NuplanLikeWorld.episode_states = _episode_states
+NuplanLikeWorld.history_states = _history_states
