@@ -86,7 +86,10 @@ def test_two_processes_and_local_vs_ray_bit_identical(tmp_path):
 
 
 def test_saved_episode_rescores_to_its_score(tmp_path):
+    import pyarrow.parquet as pq
+
     from asscg.adapters.nuplan_like.episode_file import read_episode
+    from asscg.adapters.nuplan_like.metrics import METRIC_VERSION
     from asscg.adapters.nuplan_like.tools.episodes import rescore_episode
     from asscg.core.policies import make_policy
     from asscg.core.stepper import EpisodeStepper, run_stepper
@@ -101,7 +104,12 @@ def test_saved_episode_rescores_to_its_score(tmp_path):
     path = bench.save_episode(ep, tmp_path / "episodes")
     assert path.name == "behind_long_vehicle__20001__idm__0.parquet"
     table, meta = read_episode(path)
-    assert table.num_rows == 171 and int(np.sum(table.column("scored").to_numpy())) == 151
+    # frames -20..150 recorded; the history scored is the 150 states at planner calls (frame 150 is not in it)
+    scored = table.column("scored").to_numpy()
+    frames = table.column("frame").to_numpy()
+    assert table.num_rows == 171 and int(np.sum(scored)) == 150 == meta["n_frames_scored"]
+    assert frames[scored].min() == 0 and frames[scored].max() == 149 and not scored[frames == 150].any()
+    assert meta["metric_version"] == METRIC_VERSION and meta["schema_version"] == 2
     assert meta["score"] == result.score and meta["recomputed"]["score"] == result.score
     last = table.slice(table.num_rows - 1).to_pylist()[0]
     for key in ("ttc", "lim", "comf", "coll", "drivable", "direct", "prog"):
@@ -109,6 +117,11 @@ def test_saved_episode_rescores_to_its_score(tmp_path):
     assert len(last["agents"]) == len(bench.world.agents) and last["agents"][0]["class"] in (
         "vehicle", "pedestrian", "bicycle", "static")
     assert rescore_episode(path) == result.score
+    # a file of the earlier conventions is refused, not silently scored differently
+    old = tmp_path / "old.parquet"
+    pq.write_table(table.replace_schema_metadata({b"asscg": json.dumps({**meta, "metric_version": "nm-1"})}), old)
+    with pytest.raises(ValueError, match="metric_version 'nm-1'"):
+        rescore_episode(old)
 
 
 def test_failed_episode_without_world_is_written_not_dropped(tmp_path):
