@@ -137,7 +137,8 @@ def build_hard20(pool_per_type: int = 60, keep: int = 20, planner: str = "idm", 
     rejected = {t: sum(int(r["rejected"]) for r in rows if r["scenario_type"] == t) for t in types}
     return write_manifest(Path(out_dir or DEFAULT_MANIFEST_DIR) / "hard20.json", "hard20", chosen,
                           pool_per_type=pool_per_type, keep_per_type=keep, selected_by=planner,
-                          selected_by_metric_version=METRIC_VERSION, pool_seed_base=base, pool_rejections_per_type=rejected, pool_scores=scores)
+                          selected_by_metric_version=METRIC_VERSION, pool_seed_base=base,
+                          pool_rejections_per_type=rejected, pool_scores=scores)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
