@@ -34,10 +34,10 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ..metrics.geometry import oriented_boxes_overlap
-from ..planners.expert import LAT_ACC, TIMES2, ExpertPlanner
-from ..world.geometry import IDMConfig, Path, idm_rollout_arrays, route_path, stop_line_obstacles
-from ..world.observation import Observation, project
+from ..metrics.geometry import overlap_from_parts
+from ..planners.expert import LAT_ACC, TIMES2, ExpertPlanner, _may_touch
+from ..world.geometry import IDMConfig, Path, idm_rollout_arrays, route_offset, route_path, stop_line_obstacles
+from ..world.observation import Observation, project_many
 
 GUIDANCE_DIM = 32
 LANES = ("route", "hold", "left", "right")
@@ -133,29 +133,42 @@ class DeliberativePlanner:
         lanes = [(lane, np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(lane.xy, axis=0), axis=1))]))
                  for lane in obs.lanes if len(lane.xy) >= 2]
         succ = {lane.lane_id: (lane, s) for lane, s in lanes}
-        for i in range(per.n):
-            if per.kind[i] != "vehicle" or speed[i] < 0.3 or not lanes:
-                continue
-            best, best_cost = None, np.inf
+        # the moving vehicles, each matched to the lane of least cost (all of them projected onto a lane at once)
+        movers = [i for i in range(per.n) if per.kind[i] == "vehicle" and not speed[i] < 0.3] if lanes else []
+        if movers:
+            pts, head = per.xy[movers], per.heading[movers]
+            match = []  # per lane: (s, lat, cost) of every mover
             for lane, s_l in lanes:
-                s_i, lat, seg = project(lane.xy, s_l, per.xy[i])
-                dh = abs((lane.heading[min(seg, len(lane.heading) - 1)] - per.heading[i] + np.pi) % (2 * np.pi) - np.pi)
-                cost = abs(lat) + 4.0 * dh
-                if cost < best_cost:
-                    best, best_cost = (lane, s_l, s_i, lat), cost
-            if best is None or best_cost > 3.0:
+                s_i, lat, seg = project_many(lane.xy, s_l, pts)
+                h_lane = lane.heading[np.minimum(seg, len(lane.heading) - 1)]
+                dh = np.abs((h_lane - head + np.pi) % (2 * np.pi) - np.pi)
+                match.append((s_i, lat, np.abs(lat) + 4.0 * dh))
+            costs = np.stack([m[2] for m in match], 1)  # [A, L]
+        chains: dict = {}
+        for a, i in enumerate(movers):
+            valid = costs[a] < np.inf  # the first strictly smallest cost wins; NaN never does
+            if not valid.any():
                 continue
+            j = int(np.argmin(np.where(valid, costs[a], np.inf)))
+            if costs[a, j] > 3.0:
+                continue
+            (lane, s_l), (s_all, lat_all, _) = lanes[j], match[j]
+            best = (lane, s_l, float(s_all[a]), float(lat_all[a]))
             lane, s_l, s_i, lat = best
-            xy_c, s_c = lane.xy, s_l
-            if lane.successors and lane.successors[0] in succ:  # extend through the first successor
-                nxt, s_n = succ[lane.successors[0]]
-                xy_c = np.concatenate([lane.xy, nxt.xy[1:]])
-                s_c = np.concatenate([s_l, s_l[-1] + s_n[1:]])
+            chain = chains.get(j)
+            if chain is None:  # the lane extended through its first successor, with headings (per lane, once)
+                xy_c, s_c = lane.xy, s_l
+                if lane.successors and lane.successors[0] in succ:
+                    nxt, s_n = succ[lane.successors[0]]
+                    xy_c = np.concatenate([lane.xy, nxt.xy[1:]])
+                    s_c = np.concatenate([s_l, s_l[-1] + s_n[1:]])
+                hh = np.unwrap(np.arctan2(np.gradient(xy_c[:, 1]), np.gradient(xy_c[:, 0])))
+                chain = chains[j] = (xy_c, s_c, hh)
+            xy_c, s_c, hh = chain
             q = s_i + speed[i] * TIMES2
             x = np.interp(q, s_c, xy_c[:, 0])
             y = np.interp(q, s_c, xy_c[:, 1])
             over = q > s_c[-1]
-            hh = np.unwrap(np.arctan2(np.gradient(xy_c[:, 1]), np.gradient(xy_c[:, 0])))
             h = np.interp(q, s_c, hh)
             if over.any():  # past the known lane: straight on
                 x[over] = xy_c[-1, 0] + np.cos(hh[-1]) * (q[over] - s_c[-1])
@@ -167,7 +180,7 @@ class DeliberativePlanner:
 
     # -- search ------------------------------------------------------------------------------------------------------
     def _lane_targets(self, obs: Observation) -> list[tuple[str, float]]:
-        _, e0, _ = project(obs.route_xy, obs.route_s, obs.ego.rear_xy)
+        e0 = route_offset(obs)
         out = [("route", 0.0)]
         if abs(e0) > 1.0:
             out.append(("hold", float(e0)))
@@ -188,22 +201,53 @@ class DeliberativePlanner:
 
     def _long_collision(self, ego, path: Path, s: np.ndarray, per, fxy, fh) -> bool:
         """At-fault-ish collision with the predicted agents over the whole 8 s (every 0.4 s)."""
-        if per.n == 0:
-            return False
-        ks = np.arange(0, len(s), 2)
-        rear, h = path.at(s[ks])
-        ctr = rear + ego.rear_axle_to_center * np.stack([np.cos(h), np.sin(h)], -1)
-        over = oriented_boxes_overlap(ctr[None], h[None], ego.length, ego.width, fxy[:, ks], fh[:, ks],
-                                      per.length[:, None], per.width[:, None])
-        if not over.any():
-            return False
-        mi, ki = np.nonzero(over)
-        for m_, k_ in zip(mi, ki):
-            rel = fxy[m_, ks[k_]] - rear[k_]
-            ang = abs((np.arctan2(rel[1], rel[0]) - h[k_] + np.pi) % (2 * np.pi) - np.pi)
-            if ang < np.radians(120):
-                return True
-        return False
+        return bool(self._long_collisions(ego, path, [s], per, fxy, fh)[0])
+
+    def _long_collisions(self, ego, path: Path, plans: list, per, fxy, fh) -> np.ndarray:
+        """:meth:`_long_collision` of each planned ``s`` (arrays of one length) on ``path``, computed together.
+
+        Agents that cannot touch the ego box of any plan at any of the steps are left out of the overlap test
+        (the expert's :func:`~asscg.adapters.nuplan_like.planners.expert._may_touch`; the agents' box parts are
+        prepared once per frame), and the plans share one separating-axis test: the decisions of testing every
+        agent for each plan alone."""
+        n = len(plans)
+        out = np.zeros(n, bool)
+        if per.n == 0 or n == 0:
+            return out
+        ks = np.arange(0, len(plans[0]), 2)
+        rear, h = path.at(np.stack([s[ks] for s in plans]))  # [P, K', 2], [P, K']
+        ca, sa = np.cos(h), np.sin(h)
+        ctr = rear + ego.rear_axle_to_center * np.stack([ca, sa], -1)
+        agents = self._long_agents(per, fxy, fh, ks)
+        la, wa = np.asarray(ego.length, float) / 2, np.asarray(ego.width, float) / 2
+        dxy = agents.ax[None] - ctr[:, None]  # [P, M, K', 2]
+        rows = slice(None)
+        if np.isfinite(ca).all() and np.isfinite(sa).all() and np.isfinite(la) and np.isfinite(wa):
+            rows = _may_touch(dxy, agents, max(float(la), float(wa)))
+            if rows.size == 0:
+                return out
+            dxy = dxy[:, rows]
+        over = overlap_from_parts(dxy[..., 0], dxy[..., 1], ca[:, None], sa[:, None], la, wa, agents.cb[rows],
+                                  agents.sb[rows], agents.lb[rows], agents.wb[rows])  # [P, M', K']
+        ax = agents.ax[rows]
+        for p in np.flatnonzero(over.any(axis=(1, 2))).tolist():
+            mi, ki = np.nonzero(over[p])
+            for m_, k_ in zip(mi, ki):
+                rel = ax[m_, k_] - rear[p, k_]
+                ang = abs((np.arctan2(rel[1], rel[0]) - h[p, k_] + np.pi) % (2 * np.pi) - np.pi)
+                if ang < np.radians(120):
+                    out[p] = True
+                    break
+        return out
+
+    def _long_agents(self, per, fxy, fh, ks: np.ndarray) -> "_LongAgents":
+        key = (per, fxy, fh)
+        cached = self.__dict__.get("_long_cache")
+        if cached is not None and all(a is b for a, b in zip(cached[0], key)) and np.array_equal(cached[1], ks):
+            return cached[2]
+        out = _LongAgents(fxy[:, ks], fh[:, ks], per.length, per.width)
+        self._long_cache = (key, ks, out)
+        return out
 
     def _evaluate(self, obs, per, fxy, fh, speed, lane_pts, lane_hw, lane: str, off: float, factors, modes_cache):
         ego = obs.ego
@@ -217,16 +261,21 @@ class DeliberativePlanner:
             modes = [(False, plain)] + ([(True, antic)] if any_cross else [])
             modes_cache[key] = (path, stop_s, modes)
         path, stop_s, modes = modes_cache[key]
-        out = []
+        rolled = []
         for yields, (lead_s, lead_v) in modes:
             for f in factors:
                 s, v = idm_rollout_arrays(ego.speed, path, lead_s, lead_v, self._pdm.config, speed_factor=f,
                                           front_offset=front, lat_acc_max=LAT_ACC, stop_s=stop_s, times=TIMES2)
-                mult, ttc, slc, comf, _ = self._pdm._score(ego, path, s, v, per, fxy, fh, speed, lane_pts, lane_hw,
-                                                           None)
-                if mult > 0 and self._long_collision(ego, path, s, per, fxy, fh):
-                    mult = 0.0
-                out.append((lane, off, f, yields, path, s, v, stop_s, mult, ttc, slc, comf, float(s[-1])))
+                rolled.append((yields, f, s, v))
+        scores = self._pdm._score_many(ego, [(path, s, v) for _, _, s, v in rolled], per, fxy, fh, speed, lane_pts,
+                                       lane_hw)
+        safe = [j for j, sc in enumerate(scores) if sc[0] > 0]  # the long check only where the score is not 0
+        crash = dict(zip(safe, self._long_collisions(ego, path, [rolled[j][2] for j in safe], per, fxy, fh)))
+        out = []
+        for j, ((yields, f, s, v), (mult, ttc, slc, comf, _)) in enumerate(zip(rolled, scores)):
+            if mult > 0 and crash[j]:
+                mult = 0.0
+            out.append((lane, off, f, yields, path, s, v, stop_s, mult, ttc, slc, comf, float(s[-1])))
         return out
 
     def plan(self, obs: Observation) -> SlowDecision:
@@ -294,8 +343,8 @@ def encode_decision(dec: SlowDecision, obs: Observation, elapsed_s: float = 0.0)
     t_v = np.arange(1, 17) * 0.5 + elapsed_s
     z[9:25] = np.interp(t_v, TIMES2, dec.v) / 10.0
     xy, _ = dec.path.at(np.interp(np.arange(1, 8) * 1.0 + elapsed_s, TIMES2, dec.s))
-    lat = [project(obs.route_xy, obs.route_s, p)[1] for p in xy]
-    z[25:32] = np.asarray(lat) / 3.5
+    lat = project_many(obs.route_xy, obs.route_s, xy)[1]  # project() of each point
+    z[25:32] = lat / 3.5
     return z
 
 
@@ -314,6 +363,19 @@ def _intent(dec: SlowDecision, per) -> str:
         parts.append(f"stop line in {dec.stop_s:.0f} m")
     parts.append(f"{per.n} agents seen, {per.occluded} occluded")
     return "; ".join(parts)
+
+
+class _LongAgents:
+    """The predicted agents at the long-collision steps, with the box parts of
+    :func:`~asscg.adapters.nuplan_like.metrics.geometry.oriented_boxes_overlap`."""
+
+    def __init__(self, ax, ah, length, width):
+        self.ax = ax
+        self.cb, self.sb = np.cos(ah), np.sin(ah)
+        self.lb, self.wb = np.asarray(length[:, None], float) / 2, np.asarray(width[:, None], float) / 2
+        self.finite = (np.isfinite(self.cb).all(1) & np.isfinite(self.sb).all(1) & np.isfinite(self.lb[:, 0])
+                       & np.isfinite(self.wb[:, 0]))
+        self.radius = np.sqrt(self.lb[:, 0] ** 2 + self.wb[:, 0] ** 2)
 
 
 class SlowPlannerTimer:
