@@ -9,7 +9,8 @@ from _helpers import run_frames
 
 from asscg.adapters.nuplan_like.fastslow import features as fx
 from asscg.adapters.nuplan_like.fastslow.fast_model import FastPlanner, FastPlannerConfig, batch_one
-from asscg.adapters.nuplan_like.fastslow.adapter import FastSlowAdapter, load_fast_planner, save_fast_planner
+from asscg.adapters.nuplan_like.fastslow.adapter import (DEFAULT_SLOW_BUDGET, FastSlowAdapter, load_fast_planner,
+                                                         save_fast_planner)
 from asscg.adapters.nuplan_like.world.observation import build_observation
 from asscg.adapters.nuplan_like.fastslow.slow_planner import GUIDANCE_DIM, DeliberativePlanner
 from asscg.adapters.nuplan_like.world.trajectory import Trajectory
@@ -47,6 +48,48 @@ def test_features_shapes_and_fast_range(obs):
     # every lane point it keeps lies within range (in ego coordinates, / POS_SCALE)
     pts = f["lanes"][f["lanes_mask"], : fx.LANE_POINTS * 4].reshape(-1, fx.LANE_POINTS, 4)[..., :2] * fx.POS_SCALE
     assert np.linalg.norm(pts, axis=-1).max() < fx.FAST_RANGE_M + 1e-3
+
+
+def _on_route_lanes_in_range(obs) -> int:
+    o, _, rot = fx._frame(obs)
+    return sum(1 for lane in obs.lanes if lane.on_route
+               and (np.linalg.norm(fx._to_ego(lane.xy, o, rot), axis=1) < fx.FAST_RANGE_M).sum() >= 2)
+
+
+def test_feature_version_2_keeps_every_route_lane_at_an_intersection():
+    """About 20 lanes lie within 40 m of an intersection: version 1 keeps the 6 nearest and loses a route lane,
+    version 2 keeps the route's lanes first (and more lanes and agents)."""
+    obs = build_observation(run_frames("starting_right_turn", 20001, "idm", frames=2))
+    v1, v2 = fx.featurize(obs, fx.FEATURE_SPECS[1]), fx.featurize(obs, fx.FEATURE_SPECS[2])
+    assert v2["agents"].shape == (16, fx.AGENT_DIM) and v2["lanes"].shape == (12, fx.LANE_DIM)
+    on_route = fx.LANE_POINTS * 4 + 2  # the lane row's on-route flag
+    n_route = _on_route_lanes_in_range(obs)
+    assert n_route >= 2 and int(v2["lanes"][v2["lanes_mask"], on_route].sum()) == n_route
+    assert int(v1["lanes"][v1["lanes_mask"], on_route].sum()) < n_route
+    assert v1["lanes_mask"].sum() == 6 and v2["lanes_mask"].sum() == 12
+    # the agents version 1 keeps are version 2's first rows (both nearest first)
+    k = int(v1["agents_mask"].sum())
+    assert np.array_equal(v1["agents"][:k], v2["agents"][:k])
+    with pytest.raises(ValueError, match="feature_version 7.*known: \\[1, 2\\]"):
+        FastPlannerConfig(feature_version=7)
+
+
+def test_feature_version_travels_with_the_checkpoint(tmp_path, obs):
+    torch.manual_seed(2)
+    m = FastPlanner(FastPlannerConfig(feature_version=2)).eval()
+    save_fast_planner(tmp_path / "v2", m, {"train_config": {"slow_budget": 5}})
+    adapter = FastSlowAdapter(weights=tmp_path / "v2")
+    tok = adapter.encode(obs)
+    assert tok.tokens.shape == (fx.FEATURE_SPECS[2].n_tokens, m.cfg.d_model) == (33, m.cfg.d_model)
+    # the slow planner the weights learned from, unless another budget is asked for
+    assert adapter.slow.budget == 5 and FastSlowAdapter(weights=tmp_path / "v2", slow_budget=1).slow.budget == 1
+    assert FastSlowAdapter(weights=None).slow.budget == DEFAULT_SLOW_BUDGET
+    # a version-2 checkpoint does not load into a version-1 planner
+    from asscg.adapters.nuplan_like.fastslow.adapter import model_meta
+    from asscg.core.checkpoint import load_checkpoint
+
+    with pytest.raises(CheckpointMismatch):
+        load_checkpoint(tmp_path / "v2", FastPlanner(FastPlannerConfig()), model_meta(FastPlannerConfig()))
 
 
 def test_injection_zero_init_and_null_path(obs):
@@ -485,7 +528,7 @@ def test_training_collection_caches_each_scene_and_resumes(tmp_path, monkeypatch
     monkeypatch.setenv("ASSCG_CACHE", str(tmp_path))
     labelled: list[str] = []
 
-    def fake_scene(bench, scenario, stride, slow, driver=None, query_every=None):
+    def fake_scene(bench, scenario, stride, slow, driver=None, query_every=None, spec=None):
         labelled.append(scenario.scene_id)
         n = 3
         return {"frame": np.arange(n, dtype=np.int32) * stride, "target": np.full((n, 16, 3), scenario.seed, np.float32),

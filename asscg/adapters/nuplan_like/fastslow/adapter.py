@@ -46,13 +46,15 @@ MODEL_KIND = "nuplan_like_fast_planner"
 DEFAULT_WEIGHTS = CONFIG_DIR / "weights" / "fast_planner"
 TRAIN_COMMAND = "python -m asscg.adapters.nuplan_like.fastslow.training"
 FRAME_S = 0.1  # simulation step [s]
+DEFAULT_SLOW_BUDGET = 2
+"""The slow planner's budget for a planner whose weights do not name the one they were trained with."""
 
 
 def model_meta(cfg: FastPlannerConfig) -> dict[str, Any]:
     """What a checkpoint must match to be loaded into a model built from ``cfg``."""
     return {"model": MODEL_KIND, "planner_config": cfg.to_dict(), "guidance_dim": GUIDANCE_DIM,
             "feature_dims": {"ego": fx.EGO_DIM, "agent": fx.AGENT_DIM, "lane": fx.LANE_DIM, "route": fx.ROUTE_DIM,
-                             "light": fx.LIGHT_DIM, "tokens": fx.N_TOKENS}}
+                             "light": fx.LIGHT_DIM, "tokens": cfg.features.n_tokens}}
 
 
 def save_fast_planner(stem: str | Path, model: FastPlanner, extra: dict | None = None) -> Path:
@@ -121,7 +123,10 @@ class FastSlowAdapter:
         benchmark: the suite's benchmark (unused; the registry passes it).
         weights: checkpoint stem of the fast planner; ``None`` builds a randomly initialised planner
             (``seed``) -- for tests and for training.
-        slow_budget: the slow planner's search budget (see ``DeliberativePlanner``).
+        slow_budget: the slow planner's search budget (see ``DeliberativePlanner``); ``None``: the budget the
+            weights were trained with (their ``train_config.slow_budget``; :data:`DEFAULT_SLOW_BUDGET` for weights
+            that do not say, for ``model`` and for an untrained planner), so a planner meets the slow planner whose
+            latents it learned from.
         slow: a ready slow planner (overrides ``slow_budget``), e.g. one with another perception noise.
         model: a ready ``FastPlanner`` (overrides ``weights``).
         reanchor: present a cached latent re-anchored to the current frame (the decision it encodes, read from
@@ -140,17 +145,22 @@ class FastSlowAdapter:
     guidance_dim = GUIDANCE_DIM
     CUE_NAMES = ("difficulty", "uncertainty")
 
-    def __init__(self, benchmark: Any = None, weights: str | Path | None = DEFAULT_WEIGHTS, slow_budget: int = 2,
-                 slow: DeliberativePlanner | None = None, model: FastPlanner | None = None, seed: int = 0,
+    def __init__(self, benchmark: Any = None, weights: str | Path | None = DEFAULT_WEIGHTS,
+                 slow_budget: int | None = None, slow: DeliberativePlanner | None = None,
+                 model: FastPlanner | None = None, seed: int = 0,
                  reanchor: bool = False, guidance_horizon_s: float | None = None, cues: tuple[str, ...] = (),
                  signals: tuple[str, ...] = ("difficulty",)):
+        trained_budget = DEFAULT_SLOW_BUDGET
         if model is None:
             if weights is None:
                 torch.manual_seed(seed)
                 model = FastPlanner(FastPlannerConfig()).eval()
             else:
-                model, _ = load_fast_planner(weights)
+                model, meta = load_fast_planner(weights)
+                trained_budget = int(meta.get("train_config", {}).get("slow_budget", DEFAULT_SLOW_BUDGET))
+        slow_budget = trained_budget if slow_budget is None else slow_budget
         self.model = model.eval()
+        self.features = model.cfg.features
         self.token_dim = model.cfg.d_model
         self.slow = slow or DeliberativePlanner(budget=slow_budget)
         self._timer = SlowPlannerTimer(self.slow)
@@ -177,7 +187,7 @@ class FastSlowAdapter:
 
     @torch.no_grad()
     def encode(self, observation: Observation) -> SceneTokens:
-        feats = fx.featurize(observation)
+        feats = fx.featurize(observation, self.features)
         tokens, mask = self.model.encoder(batch_one(feats))
         # the features ride along: the difficulty signal reads them
         return SceneTokens(tokens[0].numpy(), mask[0].numpy(), source=self.name, payload=feats)

@@ -47,7 +47,9 @@ def age_feature(age: torch.Tensor) -> torch.Tensor:
 
 @dataclass(frozen=True)
 class FastPlannerConfig:
-    """Architecture of the fast planner (the checkpoint stores it and refuses another on load)."""
+    """Architecture of the fast planner (the checkpoint stores it and refuses another on load).
+
+    ``feature_version``: which agents and lanes of an observation it reads (:data:`features.FEATURE_SPECS`)."""
 
     d_model: int = 64
     n_heads: int = 4
@@ -60,17 +62,23 @@ class FastPlannerConfig:
     guided_mode: bool = True
     age_input: bool = False
     age_gate: bool = False
+    feature_version: int = 1
 
     def __post_init__(self):
+        fx.feature_spec(self.feature_version)  # raises on an unknown version
         if self.age_gate and not self.age_input:
             raise ValueError("FastPlannerConfig: age_gate needs age_input (the trust is a function of the age)")
+
+    @property
+    def features(self) -> "fx.FeatureSpec":
+        return fx.feature_spec(self.feature_version)
 
     def to_dict(self) -> dict:
         # fields added after weights were published are left out at their defaults, so those weights still load
         return {k: v for k, v in asdict(self).items() if not (k in _ADDED_LATER and v == _ADDED_LATER[k])}
 
 
-_ADDED_LATER = {"age_input": False, "age_gate": False}
+_ADDED_LATER = {"age_input": False, "age_gate": False, "feature_version": 1}
 
 
 def _mlp(i: int, d: int) -> nn.Sequential:

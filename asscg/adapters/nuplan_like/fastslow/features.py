@@ -12,11 +12,20 @@ the fast planner's perception range (:data:`FAST_RANGE_M`), much shorter than wh
 * ``route`` [ROUTE_DIM]: the route centreline from 5 m behind to :data:`FAST_ROUTE_M` ahead, with speed limits;
 * ``lights`` [NL, LIGHT_DIM] + mask: stop lines within range (position, state one-hot, on-route flag).
 
+How many agents and lanes become tokens, and which lanes, is a :class:`FeatureSpec` (a planner's checkpoint names
+its ``feature_version``): version 1 keeps the 10 nearest agents and the 6 nearest lanes; version 2 keeps 16 agents
+and 12 lanes with the route's lanes first. At an intersection about 20 lanes lie within 40 m and version 1 kept
+only 2 of the 3 on-route lanes, so a planner in a turn could not see the connector it was to follow nor most of
+the lanes crossing it; where 14-24 agents lie within range (queues, curbs lined with parked cars) 10 agents left
+out ones in the ego's own lane.
+
 Positions are divided by :data:`POS_SCALE`, speeds by :data:`SPEED_SCALE`. :func:`featurize` raises
 :class:`~asscg.core.protocols.ContractError` when the observation holds NaN/inf (it names the field).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -31,7 +40,7 @@ FAST_ROUTE_M = 60.0
 POS_SCALE = 20.0
 SPEED_SCALE = 10.0
 
-N_AGENTS = 10
+N_AGENTS = 10  # feature version 1 (the committed planner's); see FEATURE_SPECS
 N_LANES = 6
 LANE_POINTS = 12
 N_LIGHTS = 3
@@ -43,6 +52,38 @@ LANE_DIM = LANE_POINTS * 4 + 7
 ROUTE_DIM = ROUTE_POINTS * 5
 LIGHT_DIM = 6
 N_TOKENS = 1 + N_AGENTS + N_LANES + 1 + N_LIGHTS
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    """Which agents and lanes of an observation become tokens.
+
+    Attributes:
+        n_agents: agents kept, nearest first (within :data:`FAST_RANGE_M`).
+        n_lanes: lanes kept (within range).
+        route_lanes_first: keep the route's lanes before the others (each group nearest first); else nearest first.
+    """
+
+    n_agents: int
+    n_lanes: int
+    route_lanes_first: bool
+
+    @property
+    def n_tokens(self) -> int:
+        """Scene tokens: ego + agents + lanes + route + lights."""
+        return 1 + self.n_agents + self.n_lanes + 1 + N_LIGHTS
+
+
+FEATURE_SPECS = {1: FeatureSpec(N_AGENTS, N_LANES, False), 2: FeatureSpec(16, 12, True)}
+"""Feature versions by number (``FastPlannerConfig.feature_version``)."""
+
+
+def feature_spec(version: int) -> FeatureSpec:
+    """The spec of a feature version; a ``ValueError`` names the known ones."""
+    try:
+        return FEATURE_SPECS[int(version)]
+    except (KeyError, ValueError, TypeError):
+        raise ValueError(f"unknown fast-planner feature_version {version!r}; known: {sorted(FEATURE_SPECS)}") from None
 
 _STATES = ("red", "yellow", "green")
 
@@ -94,9 +135,10 @@ def _dirs(xy: np.ndarray) -> np.ndarray:
     return np.where(n > 1e-9, d / np.maximum(n, 1e-9), np.array([[1.0, 0.0]]))
 
 
-def featurize(obs: Observation) -> dict[str, np.ndarray]:
+def featurize(obs: Observation, spec: FeatureSpec = FEATURE_SPECS[1]) -> dict[str, np.ndarray]:
     """The fast planner's inputs for one frame (float32 arrays, masks bool); see the module docstring."""
     check_observation(obs)
+    n_agents, n_lanes = spec.n_agents, spec.n_lanes
     o, h0, rot = _frame(obs)
     e = obs.ego
     hist = np.asarray(e.history, np.float64)
@@ -106,12 +148,12 @@ def featurize(obs: Observation) -> dict[str, np.ndarray]:
                                     hist[:, 5] / 4.0, hist[:, 6]], -1).ravel(),
                           [np.nan_to_num(obs.speed_limit, nan=15.0) / SPEED_SCALE]])
 
-    agents = np.zeros((N_AGENTS, AGENT_DIM))
-    amask = np.zeros(N_AGENTS, bool)
+    agents = np.zeros((n_agents, AGENT_DIM))
+    amask = np.zeros(n_agents, bool)
     ag = obs.agents
     if ag.n:
         d = np.linalg.norm(np.asarray(ag.xy) - np.asarray(e.center_xy)[None], axis=1)
-        sel = np.flatnonzero(d < FAST_RANGE_M)[:N_AGENTS]  # agents arrive sorted by distance
+        sel = np.flatnonzero(d < FAST_RANGE_M)[:n_agents]  # agents arrive sorted by distance
         for row, i in enumerate(sel):
             pxy = _to_ego(ag.history_xy[i], o, rot) / POS_SCALE
             ph = ag.history_heading[i] - h0
@@ -123,8 +165,8 @@ def featurize(obs: Observation) -> dict[str, np.ndarray]:
             amask[row] = True
 
     light_on_lane = {lt.lane_id: lt.state for lt in obs.lights}
-    lanes = np.zeros((N_LANES, LANE_DIM))
-    lmask = np.zeros(N_LANES, bool)
+    lanes = np.zeros((n_lanes, LANE_DIM))
+    lmask = np.zeros(n_lanes, bool)
     cand = []
     for lane in obs.lanes:
         pts = _to_ego(lane.xy, o, rot)
@@ -132,8 +174,11 @@ def featurize(obs: Observation) -> dict[str, np.ndarray]:
         inside = dist < FAST_RANGE_M
         if inside.sum() >= 2:
             cand.append((float(dist.min()), lane, pts[inside]))
-    cand.sort(key=lambda c: c[0])
-    for row, (_, lane, pts) in enumerate(cand[:N_LANES]):
+    if spec.route_lanes_first:
+        cand.sort(key=lambda c: (not c[1].on_route, c[0]))
+    else:
+        cand.sort(key=lambda c: c[0])
+    for row, (_, lane, pts) in enumerate(cand[:n_lanes]):
         rs = _resample(pts, LANE_POINTS)
         dd = _dirs(rs)
         state = light_on_lane.get(lane.lane_id)

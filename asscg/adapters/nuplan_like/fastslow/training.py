@@ -72,7 +72,10 @@ class FastTrainConfig:
         the episode's first latent (as First-then-Cache replays it); the rest is null.
         null_weight: stage (iii) also trains the unguided decoding on the guided samples with this weight;
         base_lr_mult_iii: learning-rate factor of the pre-trained (non-injection) weights in stage (iii).
-        slow_budget: the slow planner's budget used for the labels' latents (match the adapter's default).
+        slow_budget: the slow planner's budget used for the labels' latents; the checkpoint records it and the
+        adapter then queries a slow planner of that budget by default.
+        feature_version: which agents and lanes the planner reads (``features.FEATURE_SPECS``); part of the
+        labels' cache key.
         age_input: the planner reads each latent's age (``FastPlannerConfig.age_input``); stage (iii) feeds the
         true age of every fresh / stale / first latent; age_gate adds the learned trust w(age)
         (``FastPlannerConfig.age_gate``).
@@ -97,7 +100,8 @@ class FastTrainConfig:
     p_stale: float = 0.25
     p_first: float = 0.0
     max_stale: int = 20
-    slow_budget: int = 2
+    slow_budget: int = 8
+    feature_version: int = 2
     injection_lr_mult: float = 3.0
     base_lr_mult_iii: float = 0.3
     null_weight: float = 1.0
@@ -111,6 +115,7 @@ class FastTrainConfig:
     workers: int | None = None
 
     def __post_init__(self):
+        fx.feature_spec(self.feature_version)
         if self.executor not in EXECUTORS:
             raise ValueError(f"FastTrainConfig.executor must be one of {EXECUTORS}, got {self.executor!r}")
 
@@ -173,8 +178,9 @@ class _Labeller:
     privileged = False
 
     def __init__(self, base, stepper: EpisodeStepper, expert: _FrameExpert, slow: DeliberativePlanner, stride: int,
-                 privileged=None):
+                 privileged=None, spec: fx.FeatureSpec = fx.FEATURE_SPECS[1]):
         self.base, self.stepper, self.expert, self.slow, self.stride = base, stepper, expert, slow, int(stride)
+        self.spec = spec
         self.privileged_state = privileged or stepper.benchmark.privileged_state
         self.name = base.name
         self.feats: list[dict] = []
@@ -190,7 +196,7 @@ class _Labeller:
         obs = self.stepper.obs
         traj = self.expert.plan(self.privileged_state())  # every frame: the expert keeps state
         if inp.frame % self.stride == 0:
-            self.feats.append(fx.featurize(obs))
+            self.feats.append(fx.featurize(obs, self.spec))
             self.targets.append(_target(obs, traj))
             self.latents.append(encode_decision(self.slow.plan(obs), obs))
             self.frames.append(inp.frame)
@@ -198,18 +204,19 @@ class _Labeller:
 
 
 def collect_scene(bench: NuplanLikeBenchmark, scenario: Scenario, stride: int, slow: DeliberativePlanner,
-                  driver: FastSlowAdapter | None = None, query_every: int | None = None) -> dict[str, np.ndarray]:
-    """Label one episode; ``driver`` None drives with the expert, else with the fast planner -- alone (``never``),
-    or with ``query_every`` guided by a slow query every that many frames, cached in between (``every_K``: the
-    buffer hands the cached latent to the planner with its age), so the labels cover the states that schedules
-    with stale guidance reach. The episode runs through the core's frame step (``EpisodeStepper``)."""
+                  driver: FastSlowAdapter | None = None, query_every: int | None = None,
+                  spec: fx.FeatureSpec = fx.FEATURE_SPECS[1]) -> dict[str, np.ndarray]:
+    """Label one episode (features of ``spec``); ``driver`` None drives with the expert, else with the fast planner
+    -- alone (``never``), or with ``query_every`` guided by a slow query every that many frames, cached in between
+    (``every_K``: the buffer hands the cached latent to the planner with its age), so the labels cover the states
+    that schedules with stale guidance reach. The episode runs through the core's frame step (``EpisodeStepper``)."""
     expert = _FrameExpert()
     privileged = _FramePrivileged(bench)
     adapter = driver if driver is not None else PlannerAdapter(expert, privileged_source=privileged)
     # alone in stage (i) (its guidance path is not trained yet), else guided
     schedule = f"every_{int(query_every)}" if driver is not None and query_every else "never"
     stepper = EpisodeStepper(bench, adapter, scenario, policy_name=schedule).start()
-    labels = _Labeller(make_policy(schedule), stepper, expert, slow, stride, privileged)
+    labels = _Labeller(make_policy(schedule), stepper, expert, slow, stride, privileged, spec)
     run_stepper(stepper, labels)
     if stepper.failure:  # the world or the planner raised (a cut-short episode only scores as incomplete)
         raise RuntimeError(f"fast_train: the episode of {scenario.scene_id} failed: {stepper.failure}")
@@ -248,6 +255,7 @@ class SceneJob:
         driver: checkpoint stem of the fast planner that drives, or None for the expert.
         query_every: with a driver, its slow-query stride [frames] (None: unguided).
         path: the scene's ``.npz`` (written atomically; a job whose file exists is skipped).
+        feature_version: the features stored (``features.FEATURE_SPECS``).
     """
 
     scenario: Scenario
@@ -256,6 +264,7 @@ class SceneJob:
     driver: str | None
     query_every: int | None
     path: str
+    feature_version: int = 1
 
 
 @lru_cache(maxsize=2)
@@ -269,7 +278,7 @@ def collect_job(job: SceneJob) -> str:
     if not path.is_file():
         driver = _driver(job.driver, job.slow_budget) if job.driver else None
         data = collect_scene(NuplanLikeBenchmark(), job.scenario, job.stride, DeliberativePlanner(budget=job.slow_budget),
-                             driver, job.query_every)
+                             driver, job.query_every, fx.feature_spec(job.feature_version))
         atomic_write_npz(path, data)
     return job.path
 
@@ -286,7 +295,9 @@ def collect(cfg: FastTrainConfig, round_idx: int, driver: FastSlowAdapter | None
     planner's weights and its query stride."""
     scenes = split_scenes(cfg.split, cfg.max_per_type)
     key = {"stride": cfg.stride, "budget": cfg.slow_budget, "target": "route_frame_v1",
-           **({"query_every": query_every} if query_every else {})}
+           **({"query_every": query_every} if query_every else {}),
+           # version 1 left out: the folders labelled before feature versions existed keep their names
+           **({"features": cfg.feature_version} if cfg.feature_version != 1 else {})}
     stem = None
     if driver is not None:
         # an unguided driver never uses its guidance path, so those weights do not key its data
@@ -298,7 +309,7 @@ def collect(cfg: FastTrainConfig, round_idx: int, driver: FastSlowAdapter | None
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
     folder = _dataset_path(f"scenes/{'expert' if driver is None else 'fast'}_{digest}").with_suffix("")
     jobs = [SceneJob(sc, cfg.stride, cfg.slow_budget, None if stem is None else str(stem), query_every,
-                     str(folder / _scene_file(sc.scene_id))) for sc in scenes]
+                     str(folder / _scene_file(sc.scene_id)), cfg.feature_version) for sc in scenes]
     todo = [j for j in jobs if not Path(j.path).is_file()]
     t0 = time.time()
     if todo:
@@ -480,13 +491,16 @@ def with_age_input(model: FastPlanner, age_gate: bool = False) -> FastPlanner:
 
 def train(cfg: FastTrainConfig) -> Path:
     torch.manual_seed(cfg.seed)
-    model = FastPlanner(FastPlannerConfig(d_model=cfg.d_model, guidance_dim=GUIDANCE_DIM))
+    model = FastPlanner(FastPlannerConfig(d_model=cfg.d_model, guidance_dim=GUIDANCE_DIM,
+                                          feature_version=cfg.feature_version))
     data = collect(cfg, 0, None)
     history = {}
     t0 = time.time()
     # stage (i) + aggregation depend only on these settings: cached, so a stage-(iii) change retrains in minutes
     key_i = {k: getattr(cfg, k) for k in ("split", "max_per_type", "stride", "dagger_rounds", "epochs_i",
                                           "batch_size", "lr", "weight_decay", "slow_budget", "d_model", "seed")}
+    if cfg.feature_version != 1:
+        key_i["feature_version"] = cfg.feature_version
     stem_i = _dataset_path("stage_i_" + hashlib.sha256(json.dumps(key_i, sort_keys=True).encode()).hexdigest()[:12]
                            ).with_suffix("")
     cached_i = None
