@@ -10,7 +10,9 @@ All on one thread (``torch.set_num_threads(1)``), over the frames of real episod
 listed type, driven by the fast planner under ``always`` through the core's frame step); the isolated timings are
 taken on each frame's observation where the gate decides. Budgets are a real knob: ``--budgets 0,1,2,3``.
 
-    python bench/nuplan_planner_latency.py --out bench/results/nuplan_planner_latency.json [--scenes 3]
+    python bench/nuplan_planner_latency.py --out bench/results/nuplan_planner_latency.json [--scenes 3] [--weights STEM]
+
+The default budget is the one the weights were trained with (``train_config.slow_budget`` in their JSON).
 """
 
 from __future__ import annotations
@@ -76,10 +78,11 @@ def main(argv=None) -> dict:
     ap.add_argument("--scenes", type=int, default=1, help="scenes per type")
     ap.add_argument("--budgets", default="0,1,2,3")
     ap.add_argument("--every", type=int, default=3, help="time the slow planner on every N-th frame")
+    ap.add_argument("--weights", default=None, help="fast-planner checkpoint stem (default: the committed weights)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     bench = NuplanLikeBenchmark()
-    adapter = FastSlowAdapter(bench)
+    adapter = FastSlowAdapter(bench) if args.weights is None else FastSlowAdapter(bench, weights=args.weights)
     default_budget = adapter.slow.budget
     budgets = [int(b) for b in args.budgets.split(",")]
     timers = {b: SlowPlannerTimer(DeliberativePlanner(budget=b)) for b in budgets}
@@ -98,7 +101,7 @@ def main(argv=None) -> dict:
     res = {"fast_alone": _ms(fast), "slow_alone": {str(b): _ms(v) for b, v in slow.items()},
            "always_query_end_to_end": _ms(e2e), "always_query_fast_part": _ms(e2e_fast),
            "always_query_slow_part": _ms(e2e_slow), "default_budget": default_budget,
-           "threads": torch.get_num_threads()}
+           "weights": args.weights or "committed", "threads": torch.get_num_threads()}
     res["slow_fast_ratio"] = {b: res["slow_alone"][b]["mean_ms"] / res["fast_alone"]["mean_ms"] for b in res["slow_alone"]}
     print(f"fast alone       {res['fast_alone']['mean_ms']:.2f} ms/frame (median {res['fast_alone']['median_ms']:.2f})")
     for b in res["slow_alone"]:

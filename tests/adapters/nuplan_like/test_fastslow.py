@@ -558,3 +558,55 @@ def test_training_collection_caches_each_scene_and_resumes(tmp_path, monkeypatch
     assert len(list((tmp_path / "nuplan_like" / "fastslow_data").rglob("fast_*"))) == 1
     with pytest.raises(ValueError, match="executor must be one of"):
         training.FastTrainConfig(executor="threads")
+
+
+def test_stage_i_resumes_at_the_interrupted_aggregation_round(tmp_path, monkeypatch):
+    """A run killed while an aggregation round labels its scenes resumes there: round 0 is not trained again, the
+    earlier rounds' data come back from disk, and the round is finished with the planner that started it."""
+    from asscg.adapters.nuplan_like.fastslow import training
+
+    monkeypatch.setenv("ASSCG_CACHE", str(tmp_path))
+
+    class Killed(Exception):
+        pass
+
+    labelled: list[tuple] = []
+
+    def fake_scene(bench, scenario, stride, slow, driver=None, query_every=None, spec=None):
+        labelled.append((scenario.scene_id, driver is None))
+        return {"frame": np.arange(3, dtype=np.int32) * stride, "target": np.zeros((3, 16, 3), np.float32),
+                "latent": np.zeros((3, GUIDANCE_DIM), np.float32)}
+
+    kill_round = {"r": 2}
+    real_collect = training.collect
+
+    def collect(cfg, r, driver, query_every=None, executor=None, record=None):
+        if r == kill_round["r"]:
+            raise Killed
+        return real_collect(cfg, r, driver, query_every, executor, record)
+
+    stages: list[tuple] = []
+
+    def fake_train_stage(model, data, cfg, *, guided, epochs):
+        stages.append((guided, epochs, len(data["frame"])))
+        if guided:
+            raise Killed  # stop before stage (iii): only stage (i) is under test
+        with torch.no_grad():  # a trained planner differs from the one before (its weights key the next round)
+            next(model.parameters()).add_(1.0)
+        return [0.0]
+
+    monkeypatch.setattr(training, "collect_scene", fake_scene)
+    monkeypatch.setattr(training, "collect", collect)
+    monkeypatch.setattr(training, "train_stage", fake_train_stage)
+    cfg = training.FastTrainConfig(max_per_type=1, stride=50, dagger_rounds=2, epochs_i=4, executor="serial",
+                                   out=str(tmp_path / "fp"), slow_budget=0)
+    with pytest.raises(Killed):
+        training.train(cfg)
+    assert stages == [(False, 4, 42), (False, 5, 84)]  # round 0, round 1; round 2 killed while labelling
+    n_labelled = len(labelled)
+    stages.clear()
+    kill_round["r"] = None
+    with pytest.raises(Killed):
+        training.train(cfg)
+    assert stages == [(False, 5, 126), (True, 30, 126)]  # straight to round 2, then stage (iii)
+    assert len(labelled) == n_labelled + 14  # only round 2's scenes were labelled now

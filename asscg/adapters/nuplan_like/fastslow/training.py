@@ -288,11 +288,13 @@ def _scene_file(scene_id: str) -> str:
 
 
 def collect(cfg: FastTrainConfig, round_idx: int, driver: FastSlowAdapter | None,
-            query_every: int | None = None, executor: Executor | None = None) -> dict[str, np.ndarray]:
+            query_every: int | None = None, executor: Executor | None = None,
+            record: list | None = None) -> dict[str, np.ndarray]:
     """One round over the training scenes: one cached file per scene, so an interrupted round resumes and rounds
     driven by the expert are shared by every training scale and seed (the expert's episode does not depend on
-    them). The folder is keyed by what changes a scene's labels: stride, slow budget, label target, the driving
-    planner's weights and its query stride."""
+    them). The folder is keyed by what changes a scene's labels: stride, slow budget, label target, feature
+    version, the driving planner's weights and its query stride. ``record``: a list that gets one dict for this
+    round (scenes, how many were labelled now and in how many seconds of wall time, samples, folder)."""
     scenes = split_scenes(cfg.split, cfg.max_per_type)
     key = {"stride": cfg.stride, "budget": cfg.slow_budget, "target": "route_frame_v1",
            **({"query_every": query_every} if query_every else {}),
@@ -328,7 +330,12 @@ def collect(cfg: FastTrainConfig, round_idx: int, driver: FastSlowAdapter | None
             d = {k: z[k] for k in z.files}
         d["episode"] = np.full(len(d["frame"]), i + 1000 * round_idx, np.int32)
         parts.append(d)
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    if record is not None:
+        record.append({"round": round_idx, "scenes": len(jobs), "labelled_now": len(todo),
+                       "labelled_wall_s": round(time.time() - t0, 1), "samples": int(len(data["frame"])),
+                       "bytes": int(sum(Path(j.path).stat().st_size for j in jobs)), "folder": folder.name})
+    return data
 
 
 # -- training ---------------------------------------------------------------------------------------------------
@@ -475,6 +482,29 @@ def _round_model(stem_i: Path, r: int, like: FastPlanner) -> FastPlanner:
     return m.eval()
 
 
+def _replay_rounds(cfg: FastTrainConfig, stem_i: Path, like: FastPlanner, last: int, data: dict,
+                   record: list) -> dict:
+    """``data`` + aggregation rounds 1..``last``, each driven by the planner saved before it (its labels are on
+    disk, keyed by those weights, so nothing is labelled again unless a scene file is missing)."""
+    for r in range(1, last + 1):
+        driver = FastSlowAdapter(model=_round_model(stem_i, r, like), slow_budget=cfg.slow_budget)
+        new = collect(cfg, r, driver, record=record)
+        data = {k: np.concatenate([data[k], new[k]]) for k in data}
+    return data
+
+
+def _resume_round(stem_i: Path, key_i: dict, rounds: int) -> int:
+    """The last aggregation round whose driving planner an earlier run of these stage-(i) settings saved (0: none),
+    so a run killed during an aggregation round resumes there instead of training stage (i) again."""
+    for r in range(rounds, 0, -1):
+        try:
+            if read_checkpoint_meta(f"{stem_i}_before_r{r}").get("stage_i_key") == key_i:
+                return r
+        except FileNotFoundError:
+            continue
+    return 0
+
+
 def with_age_input(model: FastPlanner, age_gate: bool = False) -> FastPlanner:
     """The same planner with ``age_input`` (and ``age_gate``): every weight copied, the adapter's new age column
     zero (so at the start of stage (iii) it reads a latent exactly as before; the age gate starts near 1). Stage (i)
@@ -493,7 +523,8 @@ def train(cfg: FastTrainConfig) -> Path:
     torch.manual_seed(cfg.seed)
     model = FastPlanner(FastPlannerConfig(d_model=cfg.d_model, guidance_dim=GUIDANCE_DIM,
                                           feature_version=cfg.feature_version))
-    data = collect(cfg, 0, None)
+    rounds: list[dict] = []
+    data = collect(cfg, 0, None, record=rounds)
     history = {}
     t0 = time.time()
     # stage (i) + aggregation depend only on these settings: cached, so a stage-(iii) change retrains in minutes
@@ -512,17 +543,24 @@ def train(cfg: FastTrainConfig) -> Path:
         pass
     if cached_i is not None:
         load_checkpoint(stem_i, model, model_meta(model.cfg))
-        for r in range(1, cfg.dagger_rounds + 1):  # the aggregated data of that stage-(i) run (cached on disk)
-            new = collect(cfg, r, FastSlowAdapter(model=_round_model(stem_i, r, model), slow_budget=cfg.slow_budget))
-            data = {k: np.concatenate([data[k], new[k]]) for k in data}
+        data = _replay_rounds(cfg, stem_i, model, cfg.dagger_rounds, data, rounds)
         history.update({k: [v] for k, v in cached_i.get("stage_i_history", {}).items()})
         log.info("fast_train: stage (i) weights from %s", stem_i)
     else:
-        history["stage_i_r0"] = train_stage(model, data, cfg, guided=False, epochs=cfg.epochs_i)
-        for r in range(1, cfg.dagger_rounds + 1):
-            save_fast_planner(f"{stem_i}_before_r{r}", model, {"stage_i_key": key_i})
+        start = _resume_round(stem_i, key_i, cfg.dagger_rounds)
+        if start:  # an interrupted run: the planner that drives round `start` is on disk, the rounds before it too
+            meta_r = load_checkpoint(f"{stem_i}_before_r{start}", model, model_meta(model.cfg))
+            history.update({k: [v] for k, v in meta_r.get("stage_i_history", {}).items()})
+            data = _replay_rounds(cfg, stem_i, model, start - 1, data, rounds)
+            log.info("fast_train: stage (i) resumes at aggregation round %d from %s_before_r%d", start, stem_i, start)
+        else:
+            history["stage_i_r0"] = train_stage(model, data, cfg, guided=False, epochs=cfg.epochs_i)
+        for r in range(max(start, 1), cfg.dagger_rounds + 1):
+            if r != start:
+                save_fast_planner(f"{stem_i}_before_r{r}", model,
+                                  {"stage_i_key": key_i, "stage_i_history": {k: v[-1] for k, v in history.items()}})
             driver = FastSlowAdapter(model=model, slow_budget=cfg.slow_budget)
-            new = collect(cfg, r, driver)
+            new = collect(cfg, r, driver, record=rounds)
             data = {k: np.concatenate([data[k], new[k]]) for k in data}
             history[f"stage_i_r{r}"] = train_stage(model, data, cfg, guided=False, epochs=max(5, cfg.epochs_i // 2))
         save_fast_planner(stem_i, model, {"stage_i_key": key_i, "stage_i_history": {k: v[-1] for k, v in
@@ -533,13 +571,13 @@ def train(cfg: FastTrainConfig) -> Path:
     if cfg.guided_dagger_every:
         driver = FastSlowAdapter(model=copy.deepcopy(model).eval(), slow_budget=cfg.slow_budget)
         for j, k in enumerate(cfg.guided_dagger_every):
-            new = collect(cfg, 100 + j, driver, query_every=int(k))
+            new = collect(cfg, 100 + j, driver, query_every=int(k), record=rounds)
             data = {key: np.concatenate([data[key], new[key]]) for key in data}
         history["stage_iii_dagger"] = train_stage(model, data, cfg, guided=True, epochs=max(5, cfg.epochs_iii // 2))
     stats = {"samples": int(len(data["target"])), "ade_null_m": offline_ade(model, data, False),
              "ade_guided_m": offline_ade(model, data, True), "ade_slow_plan_m": anchor_ade(data),
              "ade_first_latent_m": offline_ade(model, data, True, *first_latents(data)),
-             "train_s": round(time.time() - t0, 1)}
+             "train_s": round(time.time() - t0, 1), "rounds": rounds}
     log.info("fast_train: %s", stats)
     path = save_fast_planner(cfg.out, model, {"generator_version": GENERATOR_VERSION, "train_config": asdict(cfg),
                                               "train_stats": stats,
