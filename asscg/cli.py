@@ -1,6 +1,6 @@
 """The ``asscg`` command line: thin wrappers that parse a config + overrides and call library functions.
 
-The generic commands (``list collect train-sft train-rl eval demo compare verify``) touch only the pipeline and work
+The generic commands (``list collect train-sft train-rl eval demo compare verify serve-slow``) touch only the pipeline and work
 for every suite alike: what runs is what the resolved config says. Every one takes ``--config FILE`` (default:
 the benchmark's quick preset ``configs/<benchmark>/quick.yaml``), ``--out DIR`` and trailing ``key=value``
 overrides (``rl.lambda_call=0.01 train.seeds=[0,1,2]``), and writes the resolved config into ``DIR/config.yaml``.
@@ -293,6 +293,25 @@ def verify(paths: list[Path] = typer.Argument(..., help="rollout log directories
         typer.echo(f"ok  {log_dir}: {rep.n_shards} shards, {rep.n_episodes} episodes, {rep.n_rows} rows{extra}")
     if n_bad:
         raise typer.Exit(1)
+
+
+@app.command("serve-slow")
+def serve_slow_cmd(model: Optional[Path] = typer.Option(None, "--model", "-m",
+                                                        help="causal-LM checkpoint directory; default: the built-in "
+                                                             "driving LM"),
+                   port: int = typer.Option(8000, "--port", "-p", help="TCP port"),
+                   host: str = typer.Option("127.0.0.1", "--host", help="address to listen on"),
+                   name: Optional[str] = typer.Option(None, "--name", help="model id served (default: the folder name)"),
+                   threads: int = THREADS_OPT):
+    """Serve a slow planner's language model as an OpenAI-compatible /v1/chat/completions endpoint (extra llm)."""
+    try:
+        from .llm.server import serve
+    except ImportError as exc:
+        _fail(f"serve-slow needs the llm extra (pip install 'asscg[llm]'): {exc}")
+    try:
+        serve(model, host=host, port=port, threads=threads, model_name=name)
+    except ImportError as exc:
+        _fail(f"serve-slow needs the llm extra (pip install 'asscg[llm]'): {exc}")
 
 
 def _mount_suite_commands() -> None:

@@ -127,7 +127,13 @@ class FastSlowAdapter:
             weights were trained with (their ``train_config.slow_budget``; :data:`DEFAULT_SLOW_BUDGET` for weights
             that do not say, for ``model`` and for an untrained planner), so a planner meets the slow planner whose
             latents it learned from.
-        slow: a ready slow planner (overrides ``slow_budget``), e.g. one with another perception noise.
+        slow: a ready slow planner (overrides ``slow_budget``), e.g. one with another perception noise, or a
+            :class:`~asscg.adapters.nuplan_like.llm.planner.LanguageSlowPlanner` (anything whose ``plan(obs)``
+            returns a ``SlowDecision``).
+        slow_planner: the slow planner as a config mapping (``SlowPlannerSpec``: ``{kind: language, backend:
+            {kind: openai, base_url: ..., model: ...}}`` or ``{kind: deliberative, budget: 4}``), for grid and
+            eval runs (``benchmark.adapter_options.slow_planner``); ignored when ``slow`` is given. Needs the
+            ``llm`` extra for kind "language".
         model: a ready ``FastPlanner`` (overrides ``weights``).
         reanchor: present a cached latent re-anchored to the current frame (the decision it encodes, read from
             the time elapsed since its query and from the ego's position now; see ``encode_decision``) instead of
@@ -146,8 +152,8 @@ class FastSlowAdapter:
     CUE_NAMES = ("difficulty", "uncertainty")
 
     def __init__(self, benchmark: Any = None, weights: str | Path | None = DEFAULT_WEIGHTS,
-                 slow_budget: int | None = None, slow: DeliberativePlanner | None = None,
-                 model: FastPlanner | None = None, seed: int = 0,
+                 slow_budget: int | None = None, slow: Any = None,
+                 model: FastPlanner | None = None, seed: int = 0, slow_planner: dict | None = None,
                  reanchor: bool = False, guidance_horizon_s: float | None = None, cues: tuple[str, ...] = (),
                  signals: tuple[str, ...] = ("difficulty",)):
         trained_budget = DEFAULT_SLOW_BUDGET
@@ -162,6 +168,10 @@ class FastSlowAdapter:
         self.model = model.eval()
         self.features = model.cfg.features
         self.token_dim = model.cfg.d_model
+        if slow is None and slow_planner is not None:
+            from ..llm.planner import make_slow_planner  # the language planner's backends need the llm extra
+
+            slow = make_slow_planner(slow_planner, slow_budget)
         self.slow = slow or DeliberativePlanner(budget=slow_budget)
         self._timer = SlowPlannerTimer(self.slow)
         unknown = [c for c in cues if c not in self.CUE_NAMES]

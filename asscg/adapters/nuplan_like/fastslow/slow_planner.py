@@ -41,6 +41,10 @@ from ..world.observation import Observation, project_many
 
 GUIDANCE_DIM = 32
 LANES = ("route", "hold", "left", "right")
+STOP_DECEL = 2.0
+"""Deceleration [m/s^2] that places the stop point of a ``rollout(..., stop=True)`` that would not stop by itself."""
+STOP_MIN_M = 5.0
+"""Nearest such stop point [m ahead of the ego's front]."""
 
 
 @dataclass
@@ -249,7 +253,8 @@ class DeliberativePlanner:
         self._long_cache = (key, ks, out)
         return out
 
-    def _evaluate(self, obs, per, fxy, fh, speed, lane_pts, lane_hw, lane: str, off: float, factors, modes_cache):
+    def _evaluate(self, obs, per, fxy, fh, speed, lane_pts, lane_hw, lane: str, off: float, factors, modes_cache,
+                  stop_at: float | None = None):
         ego = obs.ego
         front = ego.rear_axle_to_center + 0.5 * ego.length
         key = (lane, round(off, 3))
@@ -261,6 +266,8 @@ class DeliberativePlanner:
             modes = [(False, plain)] + ([(True, antic)] if any_cross else [])
             modes_cache[key] = (path, stop_s, modes)
         path, stop_s, modes = modes_cache[key]
+        if stop_at is not None:  # an extra stop point (``rollout(..., stop=True)``)
+            stop_s = float(stop_at) if stop_s is None else min(stop_s, float(stop_at))
         rolled = []
         for yields, (lead_s, lead_v) in modes:
             for f in factors:
@@ -278,7 +285,8 @@ class DeliberativePlanner:
             out.append((lane, off, f, yields, path, s, v, stop_s, mult, ttc, slc, comf, float(s[-1])))
         return out
 
-    def plan(self, obs: Observation) -> SlowDecision:
+    def _context(self, obs: Observation):
+        """Perception, prediction and the lane points of the drivable-area check: what every rollout reads."""
         per = self.perceive(obs)
         fxy, fh, speed = self.predict(obs, per)
         ego = obs.ego
@@ -290,6 +298,10 @@ class DeliberativePlanner:
                 hw.append(np.full(int(sel.sum()), 0.5 * lane.width))
         lane_pts = np.concatenate(pts) if pts else None
         lane_hw = np.concatenate(hw) if hw else None
+        return per, fxy, fh, speed, lane_pts, lane_hw
+
+    def plan(self, obs: Observation) -> SlowDecision:
+        per, fxy, fh, speed, lane_pts, lane_hw = self._context(obs)
         factors = tuple(np.round(np.linspace(0.1, 1.0, 3 + 2 * self.budget), 4))
         cache: dict = {}
         rows = []
@@ -308,15 +320,68 @@ class DeliberativePlanner:
         dec.intent = _intent(dec, per)
         return dec
 
+    def lane_targets(self, obs: Observation) -> tuple[str, ...]:
+        """The lane targets (names from :data:`LANES`) the search considers at this frame, ``route`` first."""
+        return tuple(name for name, _ in self._lane_targets(obs))
+
+    def rollout(self, obs: Observation, lane: str, speed_factor: float, yields: bool, stop: bool = False
+                ) -> SlowDecision:
+        """The decision of one manoeuvre key, rolled out and scored exactly as :meth:`plan` rolls out its candidates.
+
+        ``lane`` must be one of :meth:`lane_targets`; ``speed_factor`` is clipped to [0.05, 1]; ``yields`` uses the
+        anticipating occupancy of crossing traffic where there is any (else the plain one; the flag is kept).
+        ``stop``: where the rollout does not come to a stop (< 0.3 m/s at 8 s) by itself, it is rolled out again
+        with a stop point at the ego's comfortable braking distance (:data:`STOP_DECEL` [m/s^2], at least
+        :data:`STOP_MIN_M` [m]) or the stop line, whichever is nearer. The value is the :meth:`plan` score with
+        the progress reference of this manoeuvre's lane at full speed (the one rollout added to rank it).
+
+        Raises:
+            ValueError: ``lane`` is not a target at this frame (the message lists the ones that are).
+        """
+        targets = dict(self._lane_targets(obs))
+        if lane not in targets:
+            raise ValueError(f"lane target {lane!r} is not available at frame {obs.frame} of {obs.scene_id} "
+                             f"(available: {', '.join(targets)})")
+        per, fxy, fh, speed, lane_pts, lane_hw = self._context(obs)
+        f = float(np.clip(speed_factor, 0.05, 1.0))
+        factors = (f,) if f == 1.0 else (f, 1.0)
+        cache: dict = {}
+        rows = self._evaluate(obs, per, fxy, fh, speed, lane_pts, lane_hw, lane, targets[lane], factors, cache)
+        mode = [r for r in rows if r[3] == bool(yields)] or [r for r in rows if not r[3]]
+        chosen = next(r for r in mode if r[2] == f)
+        if stop and float(chosen[6][-1]) >= 0.3:
+            ego = obs.ego
+            front = ego.rear_axle_to_center + 0.5 * ego.length  # path arc length [m] of the ego's front
+            brake = front + max(STOP_MIN_M, 0.5 * ego.speed ** 2 / STOP_DECEL)
+            line = chosen[7]
+            stop_at = brake if line is None else min(brake, line)
+            forced = self._evaluate(obs, per, fxy, fh, speed, lane_pts, lane_hw, lane, targets[lane], (f,), cache,
+                                    stop_at=stop_at)
+            chosen = next(r for r in forced if r[3] == chosen[3])
+            rows = rows + forced
+        ref = self._progress_ref(rows)
+        lane_, off, f_, _, path, s, v, stop_s, *_ = chosen
+        dec = SlowDecision(lane_, off, f_, bool(yields), path, s, v, self._value(chosen, ref), stop_s, len(rows))
+        dec.intent = _intent(dec, per)
+        return dec
+
     @staticmethod
-    def _pick(rows):
-        ref = max(max((r[12] for r in rows if r[8] > 0), default=0.0), 1.0)
+    def _progress_ref(rows) -> float:
+        return max(max((r[12] for r in rows if r[8] > 0), default=0.0), 1.0)
+
+    @staticmethod
+    def _value(r, ref: float) -> float:
+        lane, off, f, yields, path, s, v, stop_s, mult, ttc, slc, comf, prog = r[:13]
+        ep = min(1.0, max(prog, 0.0) / ref)
+        val = mult * (5 * ep + 5 * ttc + 4 * slc + 2 * comf) / 16.0
+        return float(val + 1e-4 * (lane == "route") - 1e-4 * yields + 1e-5 * f)
+
+    @classmethod
+    def _pick(cls, rows):
+        ref = cls._progress_ref(rows)
         best, best_val = None, -np.inf
         for r in rows:
-            lane, off, f, yields, path, s, v, stop_s, mult, ttc, slc, comf, prog = r
-            ep = min(1.0, max(prog, 0.0) / ref)
-            val = mult * (5 * ep + 5 * ttc + 4 * slc + 2 * comf) / 16.0
-            val += 1e-4 * (lane == "route") - 1e-4 * yields + 1e-5 * f
+            val = cls._value(r, ref)
             if val > best_val:
                 best, best_val = r, val
         return best[:12] + (float(best_val),)

@@ -1,0 +1,317 @@
+"""Distil the driving LM from the deliberative planner: (prompt, answer) pairs from train-split episodes, a BPE
+tokenizer, a small GPT-2 decoder trained on the answer tokens, and the figures measured on val frames.
+
+Data: for each scene (the first ``per_type`` of each type of the split) one episode driven by the ``idm``
+reference planner (cheap, non-privileged) through the core's frame step; every ``stride``-th frame the
+deliberative planner of ``budget`` (the fast planner's default slow planner: the budget its weights were trained
+with) plans on the frame's observation, and the pair (``prompt.render_prompt``, ``grammar.format_answer`` of
+``grammar.answer_of_decision``) is kept. The pairs of a split are cached as JSON lines under
+``$ASSCG_CACHE/nuplan_like/llm_data/`` (keyed by split, scenes, stride, budget, driver and the prompt version), so
+a rerun only trains.
+
+Training: teacher forcing, cross-entropy on the answer tokens and the end-of-answer token only (the prompt is
+context), AdamW, cosine decay, ``epochs`` passes. Evaluation (val frames): ``parse_rate`` = fraction of answers
+that parse in the grammar with a lane the prompt offered; ``decision_agreement`` = fraction of frames whose
+parsed lane target, yield and stop all equal the deliberative planner's (unparsed answers count as
+disagreements); ``lane_agreement``, ``yield_stop_agreement``, the mean absolute speed-factor error of parsed
+answers, and the per-call latency of the in-process model [s]. Run::
+
+    python -m asscg.adapters.nuplan_like.llm.distill --train-per-type 2 --val-per-type 1 --stride 5 --epochs 30
+
+The checkpoint goes to ``configs/nuplan_like/weights/driving_lm/`` (``--out``) with the settings and figures in its
+``asscg_driving_lm.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import logging
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from asscg.core.io import atomic_write_text
+from asscg.core.policies import make_policy
+from asscg.core.stepper import EpisodeStepper, run_stepper
+
+from ..benchmark import NuplanLikeBenchmark
+from ..fastslow.adapter import DEFAULT_SLOW_BUDGET
+from ..fastslow.slow_planner import DeliberativePlanner
+from ..fastslow.training import split_scenes
+from ..paths import cache_root
+from ..planners import make_planner
+from ..planners.base import PlannerAdapter
+from .driving_lm import DrivingLMConfig, build_model, config_dict, save_driving_lm, train_tokenizer
+from .grammar import AnswerError, answer_of_decision, format_answer, parse_answer
+from .planner import DRIVING_LM_DIR
+from .prompt import render_prompt
+
+log = logging.getLogger("asscg")
+PROMPT_VERSION = 1
+"""Bump when ``prompt`` or ``grammar`` change what they write: it keys the cached pairs."""
+
+
+@dataclass(frozen=True)
+class DistillConfig:
+    """Distillation settings (see the module docstring).
+
+    Attributes:
+        train_per_type / val_per_type: first N scenes per type of the train / val split.
+        stride: label every stride-th frame [frames]; budget: the deliberative planner's budget.
+        driver: the reference planner that drives the episodes ("idm" or "expert").
+        epochs, batch_size, lr, weight_decay, warmup_frac: optimisation.
+        model: the decoder's size; seed: torch seed; out: checkpoint directory; threads: torch threads.
+        max_val_frames: evaluate on at most this many val frames (evenly spread); None: all.
+    """
+
+    train_per_type: int = 2
+    val_per_type: int = 1
+    stride: int = 5
+    budget: int = DEFAULT_SLOW_BUDGET
+    driver: str = "idm"
+    epochs: int = 30
+    batch_size: int = 16
+    lr: float = 2e-3
+    weight_decay: float = 0.01
+    warmup_frac: float = 0.05
+    model: DrivingLMConfig = DrivingLMConfig()
+    seed: int = 0
+    out: str = str(DRIVING_LM_DIR)
+    threads: int = 1
+    max_val_frames: int | None = None
+
+    def __post_init__(self):
+        if self.stride < 1:
+            raise ValueError(f"DistillConfig.stride must be >= 1 [frames], got {self.stride}")
+        if self.driver not in ("idm", "expert"):
+            raise ValueError(f"DistillConfig.driver must be 'idm' or 'expert', got {self.driver!r}")
+        if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0:
+            raise ValueError("DistillConfig: epochs and batch_size must be >= 1 and lr > 0")
+
+
+# -- data -------------------------------------------------------------------------------------------------------
+
+class _PairLabeller:
+    """The schedule ``never`` (the reference planner alone), taking a (prompt, answer) pair every stride-th frame
+    from the stepper's observation before the frame is planned."""
+
+    learned = False
+    privileged = False
+    name = "never"
+
+    def __init__(self, stepper: EpisodeStepper, slow: DeliberativePlanner, stride: int):
+        self.base, self.stepper, self.slow, self.stride = make_policy("never"), stepper, slow, stride
+        self.pairs: list[dict] = []
+
+    def reset(self, context) -> None:
+        self.base.reset(context)
+
+    def act(self, inp):
+        if inp.frame % self.stride == 0:
+            obs = self.stepper.obs
+            dec = self.slow.plan(obs)
+            ans = answer_of_decision(dec)
+            self.pairs.append({"scene_id": obs.scene_id, "scenario_type": obs.scenario_type, "frame": int(obs.frame),
+                               "prompt": render_prompt(obs, self.slow.lane_targets(obs)),
+                               "answer": format_answer(ans), "speed_factor": float(dec.speed_factor)})
+        return self.base.act(inp)
+
+
+def collect_pairs(split: str, per_type: int, stride: int, budget: int, driver: str = "idm") -> list[dict]:
+    """The (prompt, answer) pairs of the first ``per_type`` scenes of each type of ``split`` (cached)."""
+    key = {"split": split, "per_type": per_type, "stride": stride, "budget": budget, "driver": driver,
+           "prompt": PROMPT_VERSION}
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
+    path = cache_root() / "nuplan_like" / "llm_data" / f"{split}_{digest}.jsonl"
+    if path.is_file():
+        return [json.loads(line) for line in path.read_text().splitlines() if line]
+    scenes = split_scenes(split, per_type)
+    bench = NuplanLikeBenchmark()
+    slow = DeliberativePlanner(budget=budget)
+    pairs: list[dict] = []
+    t0 = time.time()
+    for sc in scenes:
+        planner = make_planner(driver)
+        adapter = PlannerAdapter(planner, privileged_source=bench.privileged_state if planner.privileged else None)
+        stepper = EpisodeStepper(bench, adapter, sc, policy_name="never").start()
+        labeller = _PairLabeller(stepper, slow, stride)
+        run_stepper(stepper, labeller)
+        if stepper.failure:
+            raise RuntimeError(f"distill: the episode of {sc.scene_id} failed: {stepper.failure}")
+        pairs += labeller.pairs
+        log.info("distill: %s: %d pairs (%.0f s so far)", sc.scene_id, len(labeller.pairs), time.time() - t0)
+    atomic_write_text(path, "".join(json.dumps(p, sort_keys=True) + "\n" for p in pairs))
+    return pairs
+
+
+# -- training ---------------------------------------------------------------------------------------------------
+
+def _sequences(tokenizer, pairs: list[dict]) -> tuple[list[list[int]], list[int]]:
+    """Token ids of each (prompt, answer) in the chat template, and where the answer starts."""
+    ids, starts = [], []
+    for p in pairs:
+        prefix = tokenizer.apply_chat_template([{"role": "user", "content": p["prompt"]}], tokenize=False,
+                                               add_generation_prompt=True)
+        full = tokenizer.apply_chat_template([{"role": "user", "content": p["prompt"]},
+                                              {"role": "assistant", "content": p["answer"]}], tokenize=False)
+        a = tokenizer(prefix, add_special_tokens=False)["input_ids"]
+        b = tokenizer(full, add_special_tokens=False)["input_ids"]
+        if b[:len(a)] != a:
+            raise RuntimeError("distill: the chat template's prefix does not tokenize as a prefix of the full turn")
+        ids.append(b)
+        starts.append(len(a))
+    return ids, starts
+
+
+def train_lm(cfg: DistillConfig, train_pairs: list[dict]):
+    """Tokenizer + model trained on ``train_pairs``; returns (model, tokenizer, per-epoch losses)."""
+    import torch
+
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+    texts = [p["prompt"] for p in train_pairs] + [p["answer"] for p in train_pairs]
+    tokenizer = train_tokenizer(texts, cfg.model.vocab_size)
+    model = build_model(cfg.model, tokenizer, cfg.seed)
+    ids, starts = _sequences(tokenizer, train_pairs)
+    longest = max(len(x) for x in ids)
+    if longest > cfg.model.n_positions:
+        raise ValueError(f"distill: a training sequence has {longest} tokens, the model's context is "
+                         f"{cfg.model.n_positions} (raise model.n_positions)")
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    n_steps = cfg.epochs * math.ceil(len(ids) / cfg.batch_size)
+    warm = max(1, int(cfg.warmup_frac * n_steps))
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda k: min(1.0, (k + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(k, n_steps) / n_steps)))
+    rng = np.random.default_rng(cfg.seed)
+    pad = tokenizer.pad_token_id
+    losses = []
+    model.train()
+    for epoch in range(cfg.epochs):
+        order = rng.permutation(len(ids))
+        total, count = 0.0, 0
+        for b in range(0, len(order), cfg.batch_size):
+            batch = [order[i] for i in range(b, min(b + cfg.batch_size, len(order)))]
+            width = max(len(ids[i]) for i in batch)
+            x = torch.full((len(batch), width), pad, dtype=torch.long)
+            y = torch.full((len(batch), width), -100, dtype=torch.long)
+            att = torch.zeros((len(batch), width), dtype=torch.long)
+            for r, i in enumerate(batch):
+                seq = torch.tensor(ids[i])
+                x[r, :len(seq)] = seq
+                att[r, :len(seq)] = 1
+                y[r, starts[i]:len(seq)] = seq[starts[i]:]  # the answer and its end token
+            out = model(input_ids=x, attention_mask=att, labels=y)
+            opt.zero_grad()
+            out.loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            opt.step()
+            sched.step()
+            total += float(out.loss) * len(batch)
+            count += len(batch)
+        losses.append(total / count)
+        log.info("distill: epoch %d/%d: answer loss %.4f", epoch + 1, cfg.epochs, losses[-1])
+    model.eval()
+    return model, tokenizer, losses
+
+
+# -- evaluation -------------------------------------------------------------------------------------------------
+
+def _targets_of(prompt: str) -> tuple[str, ...]:
+    for line in prompt.splitlines():
+        if line.startswith("targets "):
+            return tuple(line.split()[1:])
+    raise ValueError("prompt has no 'targets' line")
+
+
+def evaluate(lm, pairs: list[dict], max_tokens: int = 64) -> dict:
+    """The figures of the module docstring for ``lm`` (a ``LocalCausalLM``) on ``pairs``."""
+    parsed = agree = lane_ok = ys_ok = 0
+    err_f, latency, failures = [], [], {}
+    for p in pairs:
+        ref = parse_answer(p["answer"])
+        gen = lm.generate([{"role": "user", "content": p["prompt"]}], max_tokens)
+        latency.append(gen.compute_s)
+        try:
+            ans = parse_answer(gen.text, _targets_of(p["prompt"]))
+        except AnswerError as exc:
+            reason = str(exc).split(":")[0]
+            failures[reason] = failures.get(reason, 0) + 1
+            continue
+        parsed += 1
+        lane_ok += ans.lane == ref.lane
+        ys_ok += (ans.yields, ans.stop) == (ref.yields, ref.stop)
+        agree += (ans.lane, ans.yields, ans.stop) == (ref.lane, ref.yields, ref.stop)
+        err_f.append(abs(ans.speed_factor - ref.speed_factor))
+    n = max(len(pairs), 1)
+    lat = np.asarray(latency) if latency else np.zeros(1)
+    return {"n_frames": len(pairs), "parse_rate": parsed / n, "decision_agreement": agree / n,
+            "lane_agreement": lane_ok / n, "yield_stop_agreement": ys_ok / n,
+            "speed_factor_mae": float(np.mean(err_f)) if err_f else None,
+            "latency_s_mean": float(lat.mean()), "latency_s_p50": float(np.median(lat)),
+            "latency_s_p90": float(np.quantile(lat, 0.9)), "parse_failures": failures}
+
+
+def majority_agreement(train_pairs: list[dict], val_pairs: list[dict]) -> float:
+    """Decision agreement of the constant answer most frequent in training (the floor a model must beat)."""
+    keys = [(a.lane, a.yields, a.stop) for a in (parse_answer(p["answer"]) for p in train_pairs)]
+    top = max(set(keys), key=keys.count)
+    val = [(a.lane, a.yields, a.stop) for a in (parse_answer(p["answer"]) for p in val_pairs)]
+    return sum(k == top for k in val) / max(len(val), 1)
+
+
+def _spread(pairs: list[dict], n: int | None) -> list[dict]:
+    if n is None or len(pairs) <= n:
+        return pairs
+    idx = np.unique(np.linspace(0, len(pairs) - 1, n).round().astype(int))
+    return [pairs[i] for i in idx]
+
+
+def distill(cfg: DistillConfig) -> dict:
+    """Collect, train, save, evaluate; returns the figures (also written into the checkpoint's meta)."""
+    from asscg.llm.local_lm import LocalCausalLM, offline
+
+    offline()
+    t0 = time.time()
+    train_pairs = collect_pairs("train", cfg.train_per_type, cfg.stride, cfg.budget, cfg.driver)
+    val_pairs = collect_pairs("val", cfg.val_per_type, cfg.stride, cfg.budget, cfg.driver)
+    t_data = time.time() - t0
+    model, tokenizer, losses = train_lm(cfg, train_pairs)
+    t_train = time.time() - t0 - t_data
+    meta = {"distill_config": {**asdict(cfg), "model": config_dict(cfg.model)}, "prompt_version": PROMPT_VERSION,
+            "n_train_pairs": len(train_pairs), "n_val_pairs": len(val_pairs), "train_losses": losses,
+            "data_s": t_data, "train_s": t_train}
+    out = save_driving_lm(cfg.out, model, tokenizer, meta)
+    lm = LocalCausalLM(out, threads=cfg.threads)
+    val = _spread(val_pairs, cfg.max_val_frames)
+    figures = {"val": evaluate(lm, val), "train_sample": evaluate(lm, _spread(train_pairs, 40)),
+               "majority_agreement_val": majority_agreement(train_pairs, val)}
+    meta["figures"] = figures
+    save_driving_lm(cfg.out, lm.model, lm.tokenizer, meta)
+    return meta
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description="Distil the driving LM from the deliberative planner.")
+    for name, f in DistillConfig.__dataclass_fields__.items():
+        if name == "model":
+            continue
+        kind = {"int": int, "float": float, "str": str}.get(str(f.type).split(" ")[0], str)
+        ap.add_argument("--" + name.replace("_", "-"), type=kind, default=None)
+    for name in DrivingLMConfig.__dataclass_fields__:
+        ap.add_argument("--model-" + name.replace("_", "-"), type=int, default=None)
+    args = vars(ap.parse_args(argv))
+    model_kw = {k[len("model_"):]: v for k, v in args.items() if k.startswith("model_") and v is not None}
+    kw = {k: v for k, v in args.items() if not k.startswith("model_") and v is not None}
+    cfg = DistillConfig(**kw, model=DrivingLMConfig(**model_kw))
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    meta = distill(cfg)
+    print(json.dumps({"out": cfg.out, **meta["figures"]}, indent=2))
+
+
+if __name__ == "__main__":
+    main()

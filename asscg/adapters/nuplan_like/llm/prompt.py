@@ -1,0 +1,128 @@
+"""The scene as text: a deterministic, compact rendering of a nuplan_like :class:`Observation`.
+
+Distances are metres, speeds m/s, angles degrees, all rounded (integers, speeds to 0.1 m/s) so equal scenes give
+equal prompts and a small tokenizer covers them. Positions of agents, lights and crosswalks are in the route
+frame: ``s`` = arc length along the route from the ego's projection (ahead +), ``d`` = lateral offset from the
+route centreline (left +). Example::
+
+    frame 40 t=4.0s following_lane_with_lead
+    ego v=10.8 a=-1.2 limit=13.4 d=-0.3
+    targets route hold left
+    route 25m:+0 50m:+0 100m:+12 limit=13.4
+    lights red s=23 d=0
+    crosswalks s=31
+    agents 9
+    car s=23 d=0 v=8.1 h=+0
+    ped s=30 d=-5 v=1.2 h=+90
+
+``targets`` lists the lane targets (:data:`~asscg.adapters.nuplan_like.fastslow.slow_planner.LANES`) available at
+this frame; agents are the :data:`MAX_AGENTS` nearest within :data:`AGENT_RANGE_M`, nearest first (``car``:
+vehicle up to :data:`LONG_VEHICLE_M`, ``truck``: longer, ``ped``: pedestrian, ``cyc``: anything else), with their
+heading relative to the route's heading at their position.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..world.observation import Observation, project_many
+
+MAX_AGENTS = 8
+AGENT_RANGE_M = 60.0
+LIGHT_RANGE_M = 80.0
+CROSSWALK_RANGE_M = 60.0
+LONG_VEHICLE_M = 7.5
+ROUTE_LOOKAHEAD_M = (25.0, 50.0, 100.0)
+
+SYSTEM_PROMPT = (
+    "You are the slow planner of an automated car. Read the scene and answer with one JSON object and nothing "
+    'else: {"lane": one of the listed targets (route = follow the route lane, hold = keep the current lane, '
+    'left / right = change lane), "speed_factor": fraction of the speed limit to aim for (0.05 to 1), '
+    '"yield": true to yield to crossing traffic, "stop": true if the car must come to a stop within 8 s, '
+    '"reason": a few words}. Units: metres, m/s, degrees; s = distance along the route ahead, d = offset to the '
+    "left of the route centreline.")
+
+
+def _num(x: float) -> str:
+    return str(int(round(float(x))))
+
+
+def _signed(x: float) -> str:
+    v = int(round(float(x)))
+    return f"+{v}" if v >= 0 else str(v)
+
+
+def _speed(x: float) -> str:
+    return f"{float(x):.1f}"
+
+
+def _wrap_deg(a: np.ndarray) -> np.ndarray:
+    return np.degrees((np.asarray(a, np.float64) + np.pi) % (2 * np.pi) - np.pi)
+
+
+def _kind(kind: str, length: float) -> str:
+    if kind == "vehicle":
+        return "truck" if length > LONG_VEHICLE_M else "car"
+    if kind == "pedestrian":
+        return "ped"
+    return "cyc"
+
+
+def render_prompt(obs: Observation, targets: tuple[str, ...]) -> str:
+    """The prompt of ``obs`` (see the module docstring); ``targets``: the lane targets available at this frame."""
+    rs, rxy, rh = obs.route_s, obs.route_xy, obs.route_heading
+    ego = obs.ego
+    s0, d0, _ = project_many(rxy, rs, np.asarray(ego.rear_xy, np.float64)[None])
+    h0 = float(np.interp(float(s0[0]), rs, rh))
+    accel = float(np.dot(ego.acceleration_xy, [np.cos(ego.heading), np.sin(ego.heading)]))
+    lines = [f"frame {obs.frame} t={obs.time_s:.1f}s {obs.scenario_type}",
+             f"ego v={_speed(ego.speed)} a={_speed(accel)} limit={_speed(obs.speed_limit)} d={_speed(d0[0])}",
+             "targets " + " ".join(targets)]
+    route = []
+    for ahead in ROUTE_LOOKAHEAD_M:
+        if ahead <= rs[-1]:
+            dh = float(_wrap_deg(np.interp(ahead, rs, rh) - h0))
+            route.append(f"{_num(ahead)}m:{_signed(dh)}")
+    limit_ahead = float(np.min(obs.route_speed_limit[(rs >= 0) & (rs <= 100.0)])) if np.any((rs >= 0) & (rs <= 100.0)) \
+        else float(obs.speed_limit)
+    lines.append("route " + " ".join(route) + f" limit={_speed(limit_ahead)}")
+    lights = []
+    if obs.lights:
+        pts = np.stack([np.asarray(lt.stop_xy, np.float64) for lt in obs.lights])
+        ls, ld, _ = project_many(rxy, rs, pts)
+        order = np.argsort(ls, kind="stable")
+        for i in order:
+            if 0.0 <= ls[i] <= LIGHT_RANGE_M and abs(ld[i]) <= 2.0:
+                lights.append(f"{obs.lights[i].state} s={_num(ls[i])} d={_num(ld[i])}")
+    lines.append("lights " + ("; ".join(lights) if lights else "none"))
+    walks = []
+    if obs.crosswalks:
+        ctr = np.stack([np.asarray(c, np.float64).mean(axis=0) for c in obs.crosswalks])
+        cs, cd, _ = project_many(rxy, rs, ctr)
+        for i in np.argsort(cs, kind="stable"):
+            if 0.0 <= cs[i] <= CROSSWALK_RANGE_M and abs(cd[i]) <= 8.0:
+                walks.append(f"s={_num(cs[i])}")
+    lines.append("crosswalks " + (" ".join(walks) if walks else "none"))
+    ag = obs.agents
+    rows = []
+    if ag.n:
+        xy = np.asarray(ag.xy, np.float64)
+        dist = np.linalg.norm(xy - np.asarray(ego.center_xy, np.float64)[None], axis=1)
+        near = [i for i in np.argsort(dist, kind="stable") if dist[i] < AGENT_RANGE_M][:MAX_AGENTS]
+        if near:
+            sel = np.asarray(near)
+            a_s, a_d, _ = project_many(rxy, rs, xy[sel])
+            h_r = np.interp(a_s, rs, rh)
+            dh = _wrap_deg(np.asarray(ag.heading, np.float64)[sel] - h_r)
+            speed = np.linalg.norm(np.asarray(ag.velocity, np.float64)[sel], axis=1)
+            for j, i in enumerate(near):
+                rows.append(f"{_kind(ag.kind[i], float(ag.length[i]))} s={_signed(a_s[j] - s0[0])} "
+                            f"d={_signed(a_d[j])} v={_speed(speed[j])} h={_signed(dh[j])}")
+    lines.append(f"agents {len(rows)}")
+    lines += rows
+    return "\n".join(lines)
+
+
+def messages(obs: Observation, targets: tuple[str, ...]) -> list[dict]:
+    """The chat messages of one query: the system prompt (task and grammar) and the scene."""
+    return [{"role": "system", "content": SYSTEM_PROMPT}, {"role": "user", "content": render_prompt(obs, targets)}]

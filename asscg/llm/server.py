@@ -1,0 +1,79 @@
+"""``asscg serve-slow``: an OpenAI-compatible chat-completions endpoint for a local causal-LM checkpoint.
+
+Routes: ``GET /v1/models``, ``POST /v1/chat/completions`` (``messages``, ``max_tokens``, ``temperature``,
+``seed``; ``response_format`` is accepted and not enforced: the answer is whatever the model generates, and the
+client parses it), ``GET /health``. One generation runs at a time (CPU). Each answer reports its compute time in
+``usage.compute_s`` [s] beside the token counts.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+from pathlib import Path
+
+BUILTIN_MODEL_DIR = Path(__file__).resolve().parents[2] / "configs" / "nuplan_like" / "weights" / "driving_lm"
+"""The built-in driving LM (distilled from the nuplan_like deliberative planner), served when no ``--model`` is
+given."""
+
+
+def make_app(lm, model_name: str | None = None):
+    """The FastAPI application serving ``lm`` (a :class:`~asscg.llm.local_lm.LocalCausalLM`)."""
+    from fastapi import FastAPI, HTTPException
+    from pydantic import BaseModel, Field
+
+    name = model_name or lm.name
+
+    class Message(BaseModel):
+        role: str
+        content: str
+
+    class ChatRequest(BaseModel):
+        model: str | None = None
+        messages: list[Message] = Field(min_length=1)
+        max_tokens: int | None = Field(default=None, ge=1, le=4096)
+        max_completion_tokens: int | None = Field(default=None, ge=1, le=4096)
+        temperature: float = Field(default=0.0, ge=0.0)
+        seed: int = 0
+        response_format: dict | None = None
+
+    app = FastAPI(title="asscg slow planner", version="1")
+
+    @app.get("/health")
+    def health() -> dict:
+        return {"status": "ok", "model": name}
+
+    @app.get("/v1/models")
+    def models() -> dict:
+        return {"object": "list", "data": [{"id": name, "object": "model", "created": 0, "owned_by": "asscg"}]}
+
+    @app.post("/v1/chat/completions")
+    def chat(req: ChatRequest) -> dict:  # a plain def: FastAPI runs it on a worker thread
+        if req.model not in (None, name):
+            raise HTTPException(404, f"model {req.model!r} is not served here (this server serves {name!r})")
+        limit = req.max_completion_tokens or req.max_tokens or 64
+        try:
+            gen = lm.generate([m.model_dump() for m in req.messages], limit, req.temperature, req.seed)
+        except ValueError as exc:
+            raise HTTPException(400, str(exc)) from exc
+        return {"id": f"chatcmpl-{uuid.uuid4().hex[:16]}", "object": "chat.completion", "created": int(time.time()),
+                "model": name,
+                "choices": [{"index": 0, "message": {"role": "assistant", "content": gen.text},
+                             "finish_reason": gen.finish_reason}],
+                "usage": {"prompt_tokens": gen.prompt_tokens, "completion_tokens": gen.completion_tokens,
+                          "total_tokens": gen.prompt_tokens + gen.completion_tokens,
+                          "compute_s": round(gen.compute_s, 6)}}
+
+    return app
+
+
+def serve(model_dir: str | Path | None, host: str = "127.0.0.1", port: int = 8000, threads: int = 1,
+          model_name: str | None = None) -> None:
+    """Load the checkpoint (the built-in driving LM when ``model_dir`` is None) and serve it until interrupted."""
+    import uvicorn
+
+    from .local_lm import LocalCausalLM
+
+    path = Path(model_dir) if model_dir is not None else BUILTIN_MODEL_DIR
+    lm = LocalCausalLM(path, threads=threads)
+    uvicorn.run(make_app(lm, model_name), host=host, port=int(port), log_level="warning")

@@ -1,0 +1,135 @@
+"""The language-model slow planner's text interface: prompt rendering, answer grammar, and the answer encoded into
+the deliberative planner's guidance latent (no language model needed)."""
+
+import json
+
+import numpy as np
+import pytest
+from _helpers import run_frames
+
+from asscg.adapters.nuplan_like.fastslow.slow_planner import GUIDANCE_DIM, LANES, DeliberativePlanner, encode_decision
+from asscg.adapters.nuplan_like.llm.grammar import (ANSWER_SCHEMA, AnswerError, DrivingAnswer, answer_of_decision,
+                                                    format_answer, parse_answer)
+from asscg.adapters.nuplan_like.llm.planner import LanguageSlowPlanner, SlowPlannerSpec, make_slow_planner
+from asscg.adapters.nuplan_like.llm.prompt import SYSTEM_PROMPT, messages, render_prompt
+from asscg.adapters.nuplan_like.world.observation import build_observation
+from asscg.llm.backends import ChatReply
+
+
+@pytest.fixture(scope="module")
+def scene():
+    obs = build_observation(run_frames("waiting_for_pedestrian_to_cross", 1, "idm", frames=20))
+    planner = DeliberativePlanner(budget=1)
+    return obs, planner, planner.plan(obs)
+
+
+def test_prompt_is_deterministic_compact_and_names_what_matters(scene):
+    obs, planner, _ = scene
+    targets = planner.lane_targets(obs)
+    text = render_prompt(obs, targets)
+    assert text == render_prompt(obs, targets)  # a pure function of the observation
+    lines = text.splitlines()
+    assert lines[0].startswith(f"frame {obs.frame} ") and obs.scenario_type in lines[0]
+    assert lines[1].startswith(f"ego v={obs.ego.speed:.1f} ")
+    assert lines[2] == "targets " + " ".join(targets) and targets[0] == "route"
+    assert [ln.split()[0] for ln in lines[3:7]] == ["route", "lights", "crosswalks", "agents"]
+    n = int(lines[6].split()[1])
+    assert len(lines) == 7 + n and 0 < n <= 8
+    assert any(ln.startswith("ped ") for ln in lines[7:])  # the crossing pedestrians are in it
+    assert "crosswalks s=" in text
+    assert len(text) < 800
+    msgs = messages(obs, targets)
+    assert msgs[0] == {"role": "system", "content": SYSTEM_PROMPT} and msgs[1]["content"] == text
+
+
+def test_grammar_round_trip_and_clear_errors():
+    ans = DrivingAnswer("left", 0.55, True, False, "slow down, yield")
+    text = format_answer(ans)
+    assert json.loads(text) == {"lane": "left", "speed_factor": 0.55, "yield": True, "stop": False,
+                                "reason": "slow down, yield"}
+    assert parse_answer(text) == ans
+    assert parse_answer("Sure!\n```json\n" + text + "\n```") == ans  # wrapped answers parse
+    assert set(ANSWER_SCHEMA["required"]) == {"lane", "speed_factor", "yield", "stop", "reason"}
+    bad = {
+        "no object at all": "not json",
+        "is not valid JSON": '{"lane": "route", "speed_factor": }',
+        "missing ['stop']": '{"lane": "route", "speed_factor": 0.5, "yield": false, "reason": ""}',
+        "unexpected ['speed']": '{"lane": "route", "speed_factor": 0.5, "yield": false, "stop": false, '
+                                '"reason": "", "speed": 3}',
+        "'lane' must be one of": '{"lane": "ditch", "speed_factor": 0.5, "yield": false, "stop": false, "reason": ""}',
+        "'speed_factor' must be a number": '{"lane": "route", "speed_factor": 1.5, "yield": false, "stop": false, '
+                                           '"reason": ""}',
+        "'yield' must be true or false": '{"lane": "route", "speed_factor": 0.5, "yield": "no", "stop": false, '
+                                         '"reason": ""}',
+    }
+    for needle, text in bad.items():
+        with pytest.raises(AnswerError) as err:
+            parse_answer(text)
+        assert needle.replace("no object at all", "not a JSON object") in str(err.value), (needle, str(err.value))
+    with pytest.raises(AnswerError, match="not one of the targets offered"):
+        parse_answer(format_answer(ans), ("route", "right"))
+
+
+def test_answer_of_a_decision_encodes_to_the_deliberative_latent(scene):
+    """The answer that describes the deliberative decision, rolled out by the planner's own rollout, gives the
+    same planned profile (speed, lateral, stop line) and flags as the deliberative latent."""
+    obs, planner, dec = scene
+    ans = answer_of_decision(dec)
+    assert ans.lane == dec.lane and ans.yields == dec.yields and ans.stop == (dec.v[-1] < 0.3)
+    again = planner.rollout(obs, ans.lane, dec.speed_factor, ans.yields, ans.stop)
+    z_ref, z = encode_decision(dec, obs), encode_decision(again, obs)
+    assert z.shape == (GUIDANCE_DIM,)
+    keep = np.r_[0:6, 7:GUIDANCE_DIM]  # all but the value, ranked against fewer candidates
+    np.testing.assert_allclose(z[keep], z_ref[keep], atol=1e-6)
+    assert 0.0 <= z[6] <= 1.0 + 1e-3
+
+
+def test_answers_change_the_latent_as_they_say(scene):
+    obs, planner, _ = scene
+    go = encode_decision(planner.rollout(obs, "route", 1.0, False, False), obs)
+    slow = encode_decision(planner.rollout(obs, "route", 0.2, False, False), obs)
+    stop = encode_decision(planner.rollout(obs, "route", 1.0, False, True), obs)
+    assert go[LANES.index("route")] == 1.0 and slow[4] == pytest.approx(0.2)
+    assert slow[9] < go[9]  # a lower speed factor plans slower (at 0.5 s; later both stop for the pedestrians)
+    assert stop[24] * 10.0 < 0.3 and stop[8] == 1.0  # stop: the plan ends stopped, with a stop point
+    with pytest.raises(ValueError, match="not available at frame"):
+        planner.rollout(obs, "left" if "left" not in planner.lane_targets(obs) else "right", 1.0, False, False)
+
+
+class _Scripted:
+    """A chat backend answering from a list (the planner's logic without a model)."""
+
+    description = "scripted"
+
+    def __init__(self, texts):
+        self.texts, self.seen = list(texts), []
+
+    def complete(self, msgs):
+        self.seen.append(msgs)
+        return ChatReply(self.texts.pop(0), 0.001)
+
+
+def test_language_planner_plans_what_the_answer_says_and_raises_outside_the_grammar(scene):
+    obs, _, _ = scene
+    good = '{"lane": "route", "speed_factor": 0.4, "yield": false, "stop": false, "reason": "slow down"}'
+    lp = LanguageSlowPlanner(_Scripted([good, '{"lane": "route"}', "I think we should go left"]))
+    dec = lp.plan(obs)
+    assert dec.lane == "route" and dec.speed_factor == pytest.approx(0.4) and json.loads(dec.intent)["lane"] == "route"
+    assert lp.last.prompt == render_prompt(obs, lp.rollout.lane_targets(obs)) and lp.last.answer.speed_factor == 0.4
+    with pytest.raises(AnswerError, match="missing"):
+        lp.plan(obs)
+    with pytest.raises(AnswerError, match="not a JSON object"):
+        lp.plan(obs)
+
+
+def test_slow_planner_spec_is_validated_and_builds_the_planners(tmp_path):
+    assert isinstance(make_slow_planner({"kind": "deliberative", "budget": 3}, 2), DeliberativePlanner)
+    assert make_slow_planner({}, 4).budget == 4
+    with pytest.raises(ValueError, match="unknown option"):
+        SlowPlannerSpec.from_dict({"kind": "language", "url": "x"})
+    with pytest.raises(ValueError, match="kind must be one of"):
+        SlowPlannerSpec.from_dict({"kind": "oracle"})
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        make_slow_planner({"kind": "language", "backend": {"kind": "local", "model_dir": str(tmp_path / "no")}}, 2)
+    with pytest.raises(ValueError, match="base_url must start with"):
+        make_slow_planner({"kind": "language", "backend": {"kind": "openai", "base_url": "localhost:1"}}, 2)
