@@ -16,8 +16,8 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install -q --upgrade pip
 	@echo "installing $(TORCH_SPEC): the pinned torch is the CUDA build (about 5.5 GB unpacked, 2-3 min from a local wheel)"
 	$(PY) -m pip install --progress-bar on $(TORCH_SPEC) || $(PY) -m pip install torch torchvision
-	@echo "installing asscg and its dependencies (timm, highway-env, ray, ...)"
-	$(PY) -m pip install -q -e ".[dev,ray]" --config-settings editable_mode=compat
+	@echo "installing asscg and its dependencies (timm, highway-env, ray, the llm extra, ...)"
+	$(PY) -m pip install -q -e ".[dev,ray,llm]" --config-settings editable_mode=compat
 	touch $@
 
 venv: $(VENV)/.installed

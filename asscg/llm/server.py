@@ -6,8 +6,8 @@ client parses it), ``GET /health``. One generation runs at a time (CPU). Each an
 ``usage.compute_s`` [s] beside the token counts.
 """
 
-from __future__ import annotations
-
+# No ``from __future__ import annotations`` here: FastAPI reads the request model from the route's annotation, and
+# the models are defined inside make_app (pydantic is imported only when serving).
 import time
 import uuid
 from pathlib import Path

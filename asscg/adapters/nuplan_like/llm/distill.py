@@ -16,7 +16,7 @@ parsed lane target, yield and stop all equal the deliberative planner's (unparse
 disagreements); ``lane_agreement``, ``yield_stop_agreement``, the mean absolute speed-factor error of parsed
 answers, and the per-call latency of the in-process model [s]. Run::
 
-    python -m asscg.adapters.nuplan_like.llm.distill --train-per-type 2 --val-per-type 1 --stride 5 --epochs 30
+    python -m asscg.adapters.nuplan_like.llm.distill --train-per-type 4 --val-per-type 1 --stride 3 --epochs 8
 
 The checkpoint goes to ``configs/nuplan_like/weights/driving_lm/`` (``--out``) with the settings and figures in its
 ``asscg_driving_lm.json``.
@@ -62,7 +62,8 @@ class DistillConfig:
 
     Attributes:
         train_per_type / val_per_type: first N scenes per type of the train / val split.
-        stride: label every stride-th frame [frames]; budget: the deliberative planner's budget.
+        stride / val_stride: label every stride-th frame of a train / val episode [frames]; budget: the
+        deliberative planner's budget.
         driver: the reference planner that drives the episodes ("idm" or "expert").
         epochs, batch_size, lr, weight_decay, warmup_frac: optimisation.
         model: the decoder's size; seed: torch seed; out: checkpoint directory; threads: torch threads.
@@ -72,6 +73,7 @@ class DistillConfig:
     train_per_type: int = 2
     val_per_type: int = 1
     stride: int = 5
+    val_stride: int = 5
     budget: int = DEFAULT_SLOW_BUDGET
     driver: str = "idm"
     epochs: int = 30
@@ -86,8 +88,9 @@ class DistillConfig:
     max_val_frames: int | None = None
 
     def __post_init__(self):
-        if self.stride < 1:
-            raise ValueError(f"DistillConfig.stride must be >= 1 [frames], got {self.stride}")
+        if self.stride < 1 or self.val_stride < 1:
+            raise ValueError(f"DistillConfig.stride and val_stride must be >= 1 [frames], got {self.stride}, "
+                             f"{self.val_stride}")
         if self.driver not in ("idm", "expert"):
             raise ValueError(f"DistillConfig.driver must be 'idm' or 'expert', got {self.driver!r}")
         if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0:
@@ -211,7 +214,7 @@ def train_lm(cfg: DistillConfig, train_pairs: list[dict]):
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
             opt.step()
             sched.step()
-            total += float(out.loss) * len(batch)
+            total += float(out.loss.detach()) * len(batch)
             count += len(batch)
         losses.append(total / count)
         log.info("distill: epoch %d/%d: answer loss %.4f", epoch + 1, cfg.epochs, losses[-1])
@@ -278,7 +281,7 @@ def distill(cfg: DistillConfig) -> dict:
     offline()
     t0 = time.time()
     train_pairs = collect_pairs("train", cfg.train_per_type, cfg.stride, cfg.budget, cfg.driver)
-    val_pairs = collect_pairs("val", cfg.val_per_type, cfg.stride, cfg.budget, cfg.driver)
+    val_pairs = collect_pairs("val", cfg.val_per_type, cfg.val_stride, cfg.budget, cfg.driver)
     t_data = time.time() - t0
     model, tokenizer, losses = train_lm(cfg, train_pairs)
     t_train = time.time() - t0 - t_data
