@@ -83,10 +83,10 @@ class LocalCausalLM:
         with self._lock, torch.no_grad():
             t0 = time.perf_counter()
             ids = self.tokenizer(text, return_tensors="pt", add_special_tokens=False)
-            limit = int(self.model.config.max_position_embeddings) if "max_position_embeddings" in \
-                self.model.config.to_dict() else None
+            cfg = self.model.config.to_dict()
+            limit = cfg.get("max_position_embeddings") or cfg.get("n_positions")  # context length [tokens]
             n_prompt = int(ids["input_ids"].shape[1])
-            if limit is not None and n_prompt + max_tokens > limit:
+            if limit and n_prompt + max_tokens > limit:
                 max_tokens = max(limit - n_prompt, 0)
                 if max_tokens == 0:
                     raise ValueError(f"{self.path}: the prompt has {n_prompt} tokens, the model's context is {limit}")

@@ -1,11 +1,9 @@
-"""Helpers of the served tests: a tiny driving LM trained here to answer one fixed valid answer, a real
-``asscg serve-slow`` process on loopback, and a stalling HTTP server process (accepts, never answers)."""
+"""Helpers of the served tests: a real ``asscg serve-slow`` process on loopback and a stalling HTTP server process
+(accepts, never answers)."""
 
 from __future__ import annotations
 
 import os
-import random
-import re
 import socket
 import subprocess
 import sys
@@ -15,35 +13,12 @@ from pathlib import Path
 import httpx
 
 ROOT = Path(__file__).resolve().parents[3]
-ANSWER = '{"lane": "route", "speed_factor": 0.6, "yield": false, "stop": false, "reason": "keep speed"}'
 
 
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def _variants(prompt: str, n: int, seed: int = 0) -> list[str]:
-    """``prompt`` and ``n - 1`` copies with every number redrawn (so the answer does not hinge on the numbers)."""
-    rng = random.Random(seed)
-    return [prompt] + [re.sub(r"\d+", lambda m: str(rng.randint(0, 99)), prompt) for _ in range(n - 1)]
-
-
-def tiny_driving_lm(out: Path, prompts: list[str], epochs: int = 12) -> Path:
-    """A 1-layer GPT-2 driving LM (the built-in LM's tokenizer, template and format) trained to answer
-    :data:`ANSWER` to ``prompts`` (and variants of them with other numbers); a real checkpoint directory."""
-    import torch
-
-    from asscg.adapters.nuplan_like.llm.distill import DistillConfig, train_lm
-    from asscg.adapters.nuplan_like.llm.driving_lm import DrivingLMConfig, save_driving_lm
-
-    pairs = [{"prompt": v, "answer": ANSWER} for p in prompts for v in _variants(p, 16)]
-    cfg = DistillConfig(epochs=epochs, batch_size=4, lr=1e-2,
-                        model=DrivingLMConfig(vocab_size=400, n_positions=512, n_embd=32, n_layer=1, n_head=2))
-    torch.manual_seed(0)
-    model, tok, _ = train_lm(cfg, pairs)
-    return save_driving_lm(out, model, tok, {"test": "tiny constant-answer driving LM"})
 
 
 def start_server(model_dir: Path, port: int, timeout_s: float = 90.0) -> subprocess.Popen:

@@ -1,13 +1,12 @@
 """The served path of the language-model slow planner, against real processes on loopback: ``asscg serve-slow``
-with a (tiny, trained here) driving LM, a server that stalls, a port nobody listens on, and a server killed in the
-middle of an episode. Every test here has ``serve`` in its name."""
+with the committed driving LM, a server that stalls, a port nobody listens on, and a server killed in the middle
+of an episode. Every test here has ``serve`` in its name."""
 
-import json
 import time
 
 import pytest
 from _helpers import run_frames
-from _served import ANSWER, free_port, start_server, start_stalling_server, stop, tiny_driving_lm
+from _served import free_port, start_server, start_stalling_server, stop
 
 pytest.importorskip("openai")
 pytest.importorskip("transformers")
@@ -17,8 +16,8 @@ from asscg.adapters.nuplan_like.benchmark import ExpertRecord, NuplanLikeBenchma
 from asscg.adapters.nuplan_like.fastslow.adapter import FastSlowAdapter  # noqa: E402
 from asscg.adapters.nuplan_like.fastslow.slow_planner import DeliberativePlanner  # noqa: E402
 from asscg.adapters.nuplan_like.llm.grammar import parse_answer  # noqa: E402
-from asscg.adapters.nuplan_like.llm.planner import LanguageSlowPlanner  # noqa: E402
-from asscg.adapters.nuplan_like.llm.prompt import messages, render_prompt  # noqa: E402
+from asscg.adapters.nuplan_like.llm.planner import DRIVING_LM_DIR, LanguageSlowPlanner  # noqa: E402
+from asscg.adapters.nuplan_like.llm.prompt import messages  # noqa: E402
 from asscg.adapters.nuplan_like.world.observation import build_observation  # noqa: E402
 from asscg.core.pipeline import slow_fallbacks  # noqa: E402
 from asscg.core.policies import make_policy  # noqa: E402
@@ -43,13 +42,13 @@ def _bench(n_frames: int) -> NuplanLikeBenchmark:
 
 
 def _backend(port: int, **kw) -> OpenAIChatBackend:
-    return OpenAIChatBackend(BackendConfig(base_url=f"http://127.0.0.1:{port}/v1", model="lm", **kw))
+    return OpenAIChatBackend(BackendConfig(base_url=f"http://127.0.0.1:{port}/v1", model="driving_lm", **kw))
 
 
 @pytest.fixture(scope="module")
-def lm_dir(tmp_path_factory):
-    obs = build_observation(run_frames(SCENE.scenario_type, SCENE.seed, "idm", frames=2))
-    return tiny_driving_lm(tmp_path_factory.mktemp("lm") / "lm", [render_prompt(obs, ("route", "left"))])
+def lm_dir():
+    assert (DRIVING_LM_DIR / "config.json").is_file(), f"the driving LM is not at {DRIVING_LM_DIR}"
+    return DRIVING_LM_DIR
 
 
 @pytest.fixture(scope="module")
@@ -63,11 +62,12 @@ def server(lm_dir):
 def test_serve_slow_answers_openai_clients_and_drives_an_episode(server):
     port = server
     backend = _backend(port)
-    assert backend.check() == ["lm"]
+    assert backend.check() == ["driving_lm"]
     obs = build_observation(run_frames(SCENE.scenario_type, SCENE.seed, "idm", frames=2))
     planner = DeliberativePlanner(budget=0)
-    reply = backend.complete(messages(obs, planner.lane_targets(obs)))
-    assert parse_answer(reply.text) == parse_answer(ANSWER) and reply.wall_s > 0
+    targets = planner.lane_targets(obs)
+    reply = backend.complete(messages(obs, targets))
+    assert parse_answer(reply.text, targets).lane in targets and reply.wall_s > 0
     # the server's own record of the call: token counts and the model's compute time
     import httpx
 
@@ -81,7 +81,7 @@ def test_serve_slow_answers_openai_clients_and_drives_an_episode(server):
     ep = run_episode(_bench(8), ad, make_policy("every_4"), SCENE)
     queried = [f for f in ep.frames if f.used == "fresh"]
     assert [f.frame for f in queried] == [0, 4] and not any(f.slow_error for f in ep.frames)
-    assert all(json.loads(f.intent)["lane"] == "route" for f in queried) and all(f.slow_compute_s > 0 for f in queried)
+    assert all(parse_answer(f.intent) for f in queried) and all(f.slow_compute_s > 0 for f in queried)
     assert [f.used for f in ep.frames[1:4]] == ["cache"] * 3
 
 
@@ -141,9 +141,9 @@ class _KillAt:
 
 
 def test_serve_slow_killed_mid_episode_completes_with_cache_then_drop(lm_dir):
-    """The server dies at frame 6 of a 20-frame run that queries every 3 frames with a reuse age of 5: the
-    queries of frames 6 and 9 fail (connection refused), frame 6 reuses the guidance of frame 3 (age 3 <= 5),
-    from frame 9 on the buffer is too old, so Drop; every frame runs and each fallback is recorded and counted."""
+    """The server dies at frame 6 of a 12-frame run that queries every 3 frames with a reuse age of 5: the
+    queries of frames 6 and 9 fail (connection refused); frame 6 reuses the guidance of frame 3 (age 3 <= 5), from
+    frame 9 on the buffer is too old, so Drop; every frame runs and each fallback is recorded and counted."""
     port = free_port()
     proc = start_server(lm_dir, port)
     try:
@@ -154,8 +154,8 @@ def test_serve_slow_killed_mid_episode_completes_with_cache_then_drop(lm_dir):
     used = [f.used for f in ep.frames]
     assert len(ep.frames) == 12
     assert used[:6] == ["fresh", "cache", "cache", "fresh", "cache", "cache"]
-    assert used[6:9] == ["cache", "cache", "drop"]  # ages 3, 4, 5 reuse frame 3's guidance; age 6 > 5
-    assert used[9:] == ["drop"] * 3
+    assert used[6:9] == ["cache"] * 3  # ages 3, 4, 5 reuse frame 3's guidance (the failed query of 6 included)
+    assert used[9:] == ["drop"] * 3  # from age 6 > 5 on: the failed query of frame 9 and the Caches after it
     errors = {f.frame: f.slow_error for f in ep.frames if f.slow_error}
     assert sorted(errors) == [6, 9] and all(e.startswith("BackendError") for e in errors.values())
     assert slow_fallbacks([ep])["slow_fallbacks"] == 2

@@ -1,0 +1,33 @@
+"""The built-in driving LM in process: an ordinary checkpoint directory (safetensors, config, tokenizer with its
+chat template) that the local backend loads offline and that answers a scene in the grammar."""
+
+import json
+
+import numpy as np
+import pytest
+from _helpers import run_frames
+
+pytest.importorskip("transformers")
+
+from asscg.adapters.nuplan_like.fastslow.adapter import FastSlowAdapter  # noqa: E402
+from asscg.adapters.nuplan_like.fastslow.slow_planner import GUIDANCE_DIM  # noqa: E402
+from asscg.adapters.nuplan_like.llm.grammar import parse_answer  # noqa: E402
+from asscg.adapters.nuplan_like.llm.planner import DRIVING_LM_DIR, LanguageSlowPlanner  # noqa: E402
+from asscg.adapters.nuplan_like.world.observation import build_observation  # noqa: E402
+
+
+def test_driving_lm_checkpoint_is_a_standard_directory_and_answers_in_the_grammar():
+    files = {p.name for p in DRIVING_LM_DIR.iterdir()}
+    assert {"config.json", "model.safetensors", "tokenizer.json", "tokenizer_config.json"} <= files
+    assert not any(name.endswith((".bin", ".pt", ".pkl")) for name in files)  # nothing to unpickle
+    assert json.loads((DRIVING_LM_DIR / "config.json").read_text())["model_type"] == "gpt2"
+    meta = json.loads((DRIVING_LM_DIR / "asscg_driving_lm.json").read_text())
+    assert 0.0 <= meta["figures"]["val"]["parse_rate"] <= 1.0
+    ad = FastSlowAdapter(weights=None, slow_planner={"kind": "language"})  # default: the driving LM, in process
+    assert isinstance(ad.slow, LanguageSlowPlanner)
+    obs = build_observation(run_frames("stopping_with_lead", 1, "idm", frames=3))
+    g = ad.query_slow(obs, ad.encode(obs))
+    assert g.latent.shape == (GUIDANCE_DIM,) and np.isfinite(g.latent).all() and g.compute_s > 0
+    ans = parse_answer(g.intent, ad.slow.rollout.lane_targets(obs))
+    assert g.latent[["route", "hold", "left", "right"].index(ans.lane)] == 1.0
+    assert ad.slow.last.text and ad.slow.last.backend_s > 0
