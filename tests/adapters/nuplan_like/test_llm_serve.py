@@ -83,6 +83,13 @@ def test_serve_slow_answers_openai_clients_and_drives_an_episode(server):
     assert [f.frame for f in queried] == [0, 4] and not any(f.slow_error for f in ep.frames)
     assert all(parse_answer(f.intent) for f in queried) and all(f.slow_compute_s > 0 for f in queried)
     assert [f.used for f in ep.frames[1:4]] == ["cache"] * 3
+    # asynchronous runtime: the loop goes on while the request is in flight across the process boundary; the
+    # frames record what the loop waited (frame_s) and the landed calls what the slow planner spent per call
+    ep = run_episode(_bench(8), ad, make_policy("every_4"), SCENE, runtime=RuntimeConfig(mode="async"))
+    spent = [f.slow_compute_s for f in ep.frames if f.slow_compute_s > 0]
+    waited = [f.frame_s for f in ep.frames if f.proposed == 0]
+    assert spent and not any(f.slow_error for f in ep.frames)
+    assert max(waited) < min(spent)  # no frame waited for a whole call
 
 
 def test_serve_slow_truncated_answer_is_a_recorded_fallback(server):
@@ -143,7 +150,8 @@ class _KillAt:
 def test_serve_slow_killed_mid_episode_completes_with_cache_then_drop(lm_dir):
     """The server dies at frame 6 of a 12-frame run that queries every 3 frames with a reuse age of 5: the
     queries of frames 6 and 9 fail (connection refused); frame 6 reuses the guidance of frame 3 (age 3 <= 5), from
-    frame 9 on the buffer is too old, so Drop; every frame runs and each fallback is recorded and counted."""
+    frame 9 on the buffer is too old, so Drop (the Caches of frames 10 and 11 are forced Queries that fail too);
+    every frame runs and each fallback is recorded and counted."""
     port = free_port()
     proc = start_server(lm_dir, port)
     try:
@@ -156,6 +164,9 @@ def test_serve_slow_killed_mid_episode_completes_with_cache_then_drop(lm_dir):
     assert used[:6] == ["fresh", "cache", "cache", "fresh", "cache", "cache"]
     assert used[6:9] == ["cache"] * 3  # ages 3, 4, 5 reuse frame 3's guidance (the failed query of 6 included)
     assert used[9:] == ["drop"] * 3  # from age 6 > 5 on: the failed query of frame 9 and the Caches after it
+    # an expired Cache is a forced Query (the buffer's max_reuse_age rule): frames 10 and 11 ask again, and fail
+    assert [f.forced for f in ep.frames[10:]] == ["max_reuse_age"] * 2
     errors = {f.frame: f.slow_error for f in ep.frames if f.slow_error}
-    assert sorted(errors) == [6, 9] and all(e.startswith("BackendError") for e in errors.values())
-    assert slow_fallbacks([ep])["slow_fallbacks"] == 2
+    assert sorted(errors) == [6, 9, 10, 11] and all(e.startswith("BackendError") for e in errors.values())
+    assert slow_fallbacks([ep]) == {"slow_fallbacks": 4, "slow_fallbacks_per_scene": 4.0,
+                                    "slow_fallback_reasons": {"BackendError": 4}}

@@ -93,6 +93,11 @@ def save_driving_lm(out_dir: str | Path, model, tokenizer, meta: dict) -> Path:
         model.save_pretrained(str(tmp), safe_serialization=True)
         tokenizer.save_pretrained(str(tmp))
         (tmp / "asscg_driving_lm.json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o777 & ~mask)  # mkdtemp makes 0700; a finished checkpoint gets a plain mkdir's mode
+        for f in tmp.iterdir():
+            os.chmod(f, 0o666 & ~mask)
         old = None
         if out.exists():
             old = out.with_name(f".{out.name}.old")
