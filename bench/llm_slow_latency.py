@@ -9,7 +9,8 @@ Observations: every ``--every``-th frame of the first val scene of each type (``
 * language, in process: ``query_slow`` with ``LanguageSlowPlanner`` on the driving LM (local backend);
 * language, served: the same through a ``serve-slow`` process on loopback (OpenAI client, one request at a time).
 
-Reports mean / median / p90 [ms], the parse outcome of each call and the slow/fast ratios::
+Each timing starts after one untimed warm-up call. Reports mean / median / p90 [ms], the failed calls (by
+error type) and the slow/fast ratios of means and of medians::
 
     python bench/llm_slow_latency.py --out bench/results/nuplan_llm_latency.json
 """
@@ -61,6 +62,11 @@ def observations(types: list[str], every: int, frames: int) -> list:
 
 
 def _timed(fn, obs_list):
+    """Per-observation wall time [s] and error type ("" when it returned), after one untimed warm-up call."""
+    try:
+        fn(obs_list[0])
+    except Exception:
+        pass
     times, errors = [], []
     for obs in obs_list:
         t0 = time.perf_counter()
@@ -114,9 +120,12 @@ def main() -> None:
            "language_served": _stats(served),
            "language_in_process_errors": {e: lang_err.count(e) for e in set(lang_err) if e},
            "language_served_errors": {e: served_err.count(e) for e in set(served_err) if e},
-           "slow_fast_ratio": {"deliberative": _stats(delib)["mean_ms"] / f["mean_ms"],
-                               "language_in_process": _stats(lang)["mean_ms"] / f["mean_ms"],
-                               "language_served": _stats(served)["mean_ms"] / f["mean_ms"]}}
+           "slow_fast_ratio_of_means": {"deliberative": _stats(delib)["mean_ms"] / f["mean_ms"],
+                                        "language_in_process": _stats(lang)["mean_ms"] / f["mean_ms"],
+                                        "language_served": _stats(served)["mean_ms"] / f["mean_ms"]},
+           "slow_fast_ratio_of_medians": {"deliberative": _stats(delib)["median_ms"] / f["median_ms"],
+                                          "language_in_process": _stats(lang)["median_ms"] / f["median_ms"],
+                                          "language_served": _stats(served)["median_ms"] / f["median_ms"]}}
     atomic_write_json(args.out, res)
     print(json.dumps(res, indent=2))
 
