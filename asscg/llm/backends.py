@@ -40,8 +40,9 @@ class ChatBackend(Protocol):
 
     description: str
 
-    def complete(self, messages: list[dict]) -> ChatReply:
-        """The answer to ``messages``; raises :class:`BackendError` on failure."""
+    def complete(self, messages: list[dict], schema: dict | None = None) -> ChatReply:
+        """The answer to ``messages``, constrained by the JSON ``schema`` where the backend can (None: the
+        backend's own default); raises :class:`BackendError` on failure."""
 
 
 class OpenAIChatBackend:
@@ -69,7 +70,7 @@ class OpenAIChatBackend:
         self.client = openai.OpenAI(base_url=self.url, api_key=key, timeout=config.timeout_s,
                                     max_retries=config.retries)
         self.schema = schema
-        self._use_schema = schema is not None and config.json_schema != "off"
+        self._use_schema = config.json_schema != "off"
         if config.check_at_start:
             self.check()
 
@@ -82,13 +83,14 @@ class OpenAIChatBackend:
                                      f"({type(exc).__name__}: {exc}); start it (e.g. `asscg serve-slow --port "
                                      f"...`) or fix benchmark.adapter_options.slow_planner.backend.base_url") from exc
 
-    def complete(self, messages: list[dict]) -> ChatReply:
+    def complete(self, messages: list[dict], schema: dict | None = None) -> ChatReply:
         cfg = self.config
         t0 = time.perf_counter()
         kwargs = {}
-        if self._use_schema:
+        schema = self.schema if schema is None else schema
+        if schema is not None and self._use_schema:
             kwargs["response_format"] = {"type": "json_schema",
-                                         "json_schema": {"name": "answer", "schema": self.schema, "strict": True}}
+                                         "json_schema": {"name": "answer", "schema": schema, "strict": True}}
         try:
             resp = self.client.chat.completions.create(model=cfg.model, messages=messages, max_tokens=cfg.max_tokens,
                                                        temperature=cfg.temperature, **kwargs)
@@ -96,12 +98,12 @@ class OpenAIChatBackend:
             if not (self._use_schema and cfg.json_schema == "auto"):
                 raise BackendError(f"{self.url}: request refused: {exc}") from exc
             self._use_schema = False  # the server does not take response_format: ask without it from now on
-            return self.complete(messages)
+            return self.complete(messages, schema)
         except self._openai.UnprocessableEntityError as exc:
             if not (self._use_schema and cfg.json_schema == "auto"):
                 raise BackendError(f"{self.url}: request refused: {exc}") from exc
             self._use_schema = False
-            return self.complete(messages)
+            return self.complete(messages, schema)
         except self._openai.APITimeoutError as exc:
             raise BackendError(f"{self.url}: no answer within {cfg.timeout_s} s (timeout)") from exc
         except self._openai.APIError as exc:
@@ -112,7 +114,8 @@ class OpenAIChatBackend:
 
 
 class LocalChatBackend:
-    """A checkpoint directory answered in this process (``kind="local"``; offline, greedy at temperature 0).
+    """A checkpoint directory answered in this process (``kind="local"``; offline, greedy at temperature 0), with
+    JSON-schema-constrained decoding (:mod:`asscg.llm.constrained`) unless ``config.json_schema`` is "off".
 
     Raises:
         BackendUnavailable: the directory is not a loadable checkpoint (the message names it).
@@ -129,10 +132,13 @@ class LocalChatBackend:
         except (OSError, ValueError) as exc:
             raise BackendUnavailable(f"slow planner checkpoint {config.model_dir} cannot be loaded: {exc}") from exc
         self.description = f"local checkpoint {config.model_dir}"
+        self.schema = schema
 
-    def complete(self, messages: list[dict]) -> ChatReply:
+    def complete(self, messages: list[dict], schema: dict | None = None) -> ChatReply:
         t0 = time.perf_counter()
-        gen = self.lm.generate(messages, self.config.max_tokens, self.config.temperature)
+        schema = self.schema if schema is None else schema
+        gen = self.lm.generate(messages, self.config.max_tokens, self.config.temperature,
+                               schema=None if self.config.json_schema == "off" else schema)
         return ChatReply(gen.text, time.perf_counter() - t0)
 
 

@@ -72,9 +72,19 @@ class LocalCausalLM:
                                                   add_generation_prompt=True)
 
     def generate(self, messages: list[dict], max_tokens: int = 64, temperature: float = 0.0,
-                 seed: int = 0) -> Generation:
-        """Answer ``messages`` (a list of ``{"role", "content"}``); greedy at ``temperature`` 0."""
+                 seed: int = 0, schema: dict | None = None) -> Generation:
+        """Answer ``messages`` (a list of ``{"role", "content"}``); greedy at ``temperature`` 0. With ``schema``
+        (a flat object JSON schema, see :mod:`asscg.llm.constrained`) only tokens that keep the answer a prefix of
+        a valid object may be generated.
+
+        Raises:
+            UnsupportedSchema: ``schema`` is not one constrained decoding supports.
+        """
         import torch
+
+        from .constrained import PrefixConstraint, schema_pattern
+
+        pattern = None if schema is None else schema_pattern(schema)
 
         for i, m in enumerate(messages):
             if not isinstance(m, dict) or not isinstance(m.get("role"), str) or not isinstance(m.get("content"), str):
@@ -96,6 +106,8 @@ class LocalCausalLM:
                 kwargs["temperature"] = float(temperature)
             pad = self.tokenizer.pad_token_id if self.tokenizer.pad_token_id is not None else \
                 self.tokenizer.eos_token_id
+            if pattern is not None:
+                kwargs["prefix_allowed_tokens_fn"] = PrefixConstraint(self.tokenizer, pattern, n_prompt)
             out = self.model.generate(**ids, max_new_tokens=int(max_tokens), pad_token_id=pad,
                                       eos_token_id=self.tokenizer.eos_token_id, **kwargs)
             new = out[0, n_prompt:]

@@ -1,8 +1,9 @@
 """``asscg serve-slow``: an OpenAI-compatible chat-completions endpoint for a local causal-LM checkpoint.
 
 Routes: ``GET /v1/models``, ``POST /v1/chat/completions`` (``messages``, ``max_tokens``, ``temperature``,
-``seed``; ``response_format`` is accepted and not enforced: the answer is whatever the model generates, and the
-client parses it), ``GET /health``. One generation runs at a time (CPU). Each answer reports its compute time in
+``seed``, ``response_format``: ``{"type": "json_schema", "json_schema": {"schema": ...}}`` constrains the answer
+to the schema (:mod:`asscg.llm.constrained`; an unsupported schema is HTTP 400), other types are accepted and not
+enforced), ``GET /health``. One generation runs at a time (CPU). Each answer reports its compute time in
 ``usage.compute_s`` [s] beside the token counts.
 """
 
@@ -53,9 +54,11 @@ def make_app(lm, model_name: str | None = None):
         if req.model not in (None, name):
             raise HTTPException(404, f"model {req.model!r} is not served here (this server serves {name!r})")
         limit = req.max_completion_tokens or req.max_tokens or 64
+        fmt = req.response_format or {}
+        schema = (fmt.get("json_schema") or {}).get("schema") if fmt.get("type") == "json_schema" else None
         try:
-            gen = lm.generate([m.model_dump() for m in req.messages], limit, req.temperature, req.seed)
-        except ValueError as exc:
+            gen = lm.generate([m.model_dump() for m in req.messages], limit, req.temperature, req.seed, schema=schema)
+        except ValueError as exc:  # an unsupported schema included: the client may ask without it
             raise HTTPException(400, str(exc)) from exc
         return {"id": f"chatcmpl-{uuid.uuid4().hex[:16]}", "object": "chat.completion", "created": int(time.time()),
                 "model": name,

@@ -31,3 +31,19 @@ def test_driving_lm_checkpoint_is_a_standard_directory_and_answers_in_the_gramma
     ans = parse_answer(g.intent, ad.slow.rollout.lane_targets(obs))
     assert g.latent[["route", "hold", "left", "right"].index(ans.lane)] == 1.0
     assert ad.slow.last.text and ad.slow.last.backend_s > 0
+
+
+def test_schema_constrained_decoding_keeps_the_answer_in_the_grammar():
+    """Under the answer schema the driving LM can only write a valid answer, with a lane from the targets given,
+    even one it would not choose; the free answer to the same prompt may differ."""
+    from asscg.adapters.nuplan_like.llm.grammar import answer_schema
+    from asscg.adapters.nuplan_like.llm.prompt import render_prompt
+    from asscg.llm.local_lm import LocalCausalLM
+
+    obs = build_observation(run_frames("stopping_with_lead", 1, "idm", frames=3))
+    lm = LocalCausalLM(DRIVING_LM_DIR)
+    msgs = [{"role": "user", "content": render_prompt(obs, ("route", "right"))}]
+    for targets in (("route", "right"), ("right",)):
+        gen = lm.generate(msgs, 64, schema=answer_schema(targets))
+        assert parse_answer(gen.text, targets).lane in targets and gen.finish_reason == "stop"
+    assert parse_answer(lm.generate(msgs, 64, schema=answer_schema(("right",))).text).lane == "right"

@@ -104,8 +104,8 @@ class _Scripted:
     def __init__(self, texts):
         self.texts, self.seen = list(texts), []
 
-    def complete(self, msgs):
-        self.seen.append(msgs)
+    def complete(self, msgs, schema=None):
+        self.seen.append((msgs, schema))
         return ChatReply(self.texts.pop(0), 0.001)
 
 
@@ -115,7 +115,11 @@ def test_language_planner_plans_what_the_answer_says_and_raises_outside_the_gram
     lp = LanguageSlowPlanner(_Scripted([good, '{"lane": "route"}', "I think we should go left"]))
     dec = lp.plan(obs)
     assert dec.lane == "route" and dec.speed_factor == pytest.approx(0.4) and json.loads(dec.intent)["lane"] == "route"
-    assert lp.last.prompt == render_prompt(obs, lp.rollout.lane_targets(obs)) and lp.last.answer.speed_factor == 0.4
+    targets = lp.rollout.lane_targets(obs)
+    assert lp.last.prompt == render_prompt(obs, targets) and lp.last.answer.speed_factor == 0.4
+    # the backend is asked with the answer schema, its lane restricted to the targets the prompt offers
+    schema = lp.backend.seen[0][1]
+    assert schema["properties"]["lane"]["enum"] == list(targets) and schema["required"] == ANSWER_SCHEMA["required"]
     with pytest.raises(AnswerError, match="missing"):
         lp.plan(obs)
     with pytest.raises(AnswerError, match="not a JSON object"):
@@ -133,3 +137,20 @@ def test_slow_planner_spec_is_validated_and_builds_the_planners(tmp_path):
         make_slow_planner({"kind": "language", "backend": {"kind": "local", "model_dir": str(tmp_path / "no")}}, 2)
     with pytest.raises(ValueError, match="base_url must start with"):
         make_slow_planner({"kind": "language", "backend": {"kind": "openai", "base_url": "localhost:1"}}, 2)
+
+
+def test_schema_pattern_matches_exactly_the_canonical_answers():
+    import re
+
+    from asscg.adapters.nuplan_like.llm.grammar import answer_schema
+    from asscg.llm.constrained import UnsupportedSchema, schema_pattern
+
+    pat = re.compile(schema_pattern(answer_schema(("route", "left"))))
+    assert pat.fullmatch(format_answer(DrivingAnswer("left", 0.55, True, False, "slow down, yield")))
+    assert pat.fullmatch(format_answer(DrivingAnswer("route", 1.0, False, True, "")))
+    assert not pat.fullmatch(format_answer(DrivingAnswer("right", 1.0, False, True, "")))  # not offered
+    assert not pat.fullmatch('{"lane": "route", "speed_factor": 1.0, "yield": false, "reason": "x"}')
+    with pytest.raises(UnsupportedSchema, match="unsupported schema"):
+        schema_pattern({"type": "object", "properties": {"a": {"type": "array"}}, "required": ["a"]})
+    with pytest.raises(ValueError, match="non-empty subset"):
+        answer_schema(("ditch",))

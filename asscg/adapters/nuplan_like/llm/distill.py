@@ -14,7 +14,9 @@ context), AdamW, cosine decay, ``epochs`` passes. Evaluation (val frames): ``par
 that parse in the grammar with a lane the prompt offered; ``decision_agreement`` = fraction of frames whose
 parsed lane target, yield and stop all equal the deliberative planner's (unparsed answers count as
 disagreements); ``lane_agreement``, ``yield_stop_agreement``, the mean absolute speed-factor error of parsed
-answers, and the per-call latency of the in-process model [s]. Run::
+answers, and the per-call latency of the in-process model [s]; once with free decoding (``val``) and once under
+the answer schema with the prompt's lane targets (``val_constrained``: what the local backend and ``serve-slow``
+answer). Run::
 
     python -m asscg.adapters.nuplan_like.llm.distill --train-per-type 4 --val-per-type 1 --stride 3 --epochs 8
 
@@ -47,7 +49,7 @@ from ..paths import cache_root
 from ..planners import make_planner
 from ..planners.base import PlannerAdapter
 from .driving_lm import DrivingLMConfig, build_model, config_dict, save_driving_lm, train_tokenizer
-from .grammar import AnswerError, answer_of_decision, format_answer, parse_answer
+from .grammar import AnswerError, answer_of_decision, answer_schema, format_answer, parse_answer
 from .planner import DRIVING_LM_DIR
 from .prompt import render_prompt
 
@@ -231,13 +233,15 @@ def _targets_of(prompt: str) -> tuple[str, ...]:
     raise ValueError("prompt has no 'targets' line")
 
 
-def evaluate(lm, pairs: list[dict], max_tokens: int = 64) -> dict:
-    """The figures of the module docstring for ``lm`` (a ``LocalCausalLM``) on ``pairs``."""
+def evaluate(lm, pairs: list[dict], max_tokens: int = 64, constrained: bool = False) -> dict:
+    """The figures of the module docstring for ``lm`` (a ``LocalCausalLM``) on ``pairs``; ``constrained``: decode
+    under the answer schema with the prompt's lane targets (as the local backend and ``serve-slow`` do)."""
     parsed = agree = lane_ok = ys_ok = 0
     err_f, latency, failures = [], [], {}
     for p in pairs:
         ref = parse_answer(p["answer"])
-        gen = lm.generate([{"role": "user", "content": p["prompt"]}], max_tokens)
+        schema = answer_schema(_targets_of(p["prompt"])) if constrained else None
+        gen = lm.generate([{"role": "user", "content": p["prompt"]}], max_tokens, schema=schema)
         latency.append(gen.compute_s)
         try:
             ans = parse_answer(gen.text, _targets_of(p["prompt"]))
@@ -291,9 +295,27 @@ def distill(cfg: DistillConfig) -> dict:
     out = save_driving_lm(cfg.out, model, tokenizer, meta)
     lm = LocalCausalLM(out, threads=cfg.threads)
     val = _spread(val_pairs, cfg.max_val_frames)
-    figures = {"val": evaluate(lm, val), "train_sample": evaluate(lm, _spread(train_pairs, 40)),
-               "majority_agreement_val": majority_agreement(train_pairs, val)}
-    meta["figures"] = figures
+    meta["figures"] = figures_of(lm, train_pairs, val)
+    save_driving_lm(cfg.out, lm.model, lm.tokenizer, meta)
+    return meta
+
+
+def figures_of(lm, train_pairs: list[dict], val: list[dict]) -> dict:
+    """Free and schema-constrained figures on ``val``, free ones on 40 training frames, the majority floor."""
+    return {"val": evaluate(lm, val), "val_constrained": evaluate(lm, val, constrained=True),
+            "train_sample": evaluate(lm, _spread(train_pairs, 40)),
+            "majority_agreement_val": majority_agreement(train_pairs, val)}
+
+
+def reevaluate(cfg: DistillConfig) -> dict:
+    """Measure the checkpoint at ``cfg.out`` again on the (cached) pairs of ``cfg`` and rewrite its figures."""
+    from asscg.llm.local_lm import LocalCausalLM
+
+    lm = LocalCausalLM(cfg.out, threads=cfg.threads)
+    meta = json.loads((Path(cfg.out) / "asscg_driving_lm.json").read_text())
+    train_pairs = collect_pairs("train", cfg.train_per_type, cfg.stride, cfg.budget, cfg.driver)
+    val = _spread(collect_pairs("val", cfg.val_per_type, cfg.val_stride, cfg.budget, cfg.driver), cfg.max_val_frames)
+    meta["figures"] = figures_of(lm, train_pairs, val)
     save_driving_lm(cfg.out, lm.model, lm.tokenizer, meta)
     return meta
 
@@ -307,12 +329,15 @@ def main(argv: list[str] | None = None) -> None:
         ap.add_argument("--" + name.replace("_", "-"), type=kind, default=None)
     for name in DrivingLMConfig.__dataclass_fields__:
         ap.add_argument("--model-" + name.replace("_", "-"), type=int, default=None)
+    ap.add_argument("--evaluate-only", action="store_true",
+                    help="measure the checkpoint at --out again (no training) and rewrite its figures")
     args = vars(ap.parse_args(argv))
+    evaluate_only = args.pop("evaluate_only")
     model_kw = {k[len("model_"):]: v for k, v in args.items() if k.startswith("model_") and v is not None}
     kw = {k: v for k, v in args.items() if not k.startswith("model_") and v is not None}
     cfg = DistillConfig(**kw, model=DrivingLMConfig(**model_kw))
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
-    meta = distill(cfg)
+    meta = reevaluate(cfg) if evaluate_only else distill(cfg)
     print(json.dumps({"out": cfg.out, **meta["figures"]}, indent=2))
 
 

@@ -40,6 +40,17 @@ ANSWER_SCHEMA = {
 """JSON schema of an answer (sent as ``response_format`` to servers that constrain output with it)."""
 
 
+def answer_schema(targets: tuple[str, ...] | None = None) -> dict:
+    """:data:`ANSWER_SCHEMA` with the lane restricted to ``targets`` (the ones a prompt offers; None: all)."""
+    if targets is None:
+        return ANSWER_SCHEMA
+    bad = [t for t in targets if t not in LANES]
+    if bad or not targets:
+        raise ValueError(f"answer_schema: targets must be a non-empty subset of {LANES}, got {tuple(targets)}")
+    props = {**ANSWER_SCHEMA["properties"], "lane": {"type": "string", "enum": list(targets)}}
+    return {**ANSWER_SCHEMA, "properties": props}
+
+
 class AnswerError(ValueError):
     """An answer that is not valid JSON or is outside the grammar (the message names the field and the text)."""
 

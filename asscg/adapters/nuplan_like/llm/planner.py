@@ -1,7 +1,8 @@
 """``LanguageSlowPlanner``: a language model as the nuplan_like slow planner.
 
 Per query: the available lane targets (the deliberative planner's own list), the prompt (``prompt.messages``),
-one chat completion from the backend, the parsed answer (``grammar.parse_answer``), and the decision the answer
+one chat completion from the backend (with the answer schema, its lane restricted to those targets, for backends
+that constrain their output), the parsed answer (``grammar.parse_answer``), and the decision the answer
 describes: the deliberative planner's own rollout of that manoeuvre key
 (:meth:`~asscg.adapters.nuplan_like.fastslow.slow_planner.DeliberativePlanner.rollout`), so the planned speed and
 lateral profile in the 32-d latent (``encode_decision``) are consistent with the answer exactly as they are for a
@@ -24,7 +25,7 @@ from asscg.llm.config import BackendConfig
 
 from ..fastslow.slow_planner import DeliberativePlanner, SlowDecision
 from ..paths import CONFIG_DIR
-from .grammar import ANSWER_SCHEMA, DrivingAnswer, format_answer, parse_answer
+from .grammar import ANSWER_SCHEMA, DrivingAnswer, answer_schema, format_answer, parse_answer
 from .prompt import messages
 
 DRIVING_LM_DIR = CONFIG_DIR / "weights" / "driving_lm"
@@ -66,7 +67,7 @@ class LanguageSlowPlanner:
         msgs = messages(obs, targets)
         call = LanguageCall(prompt=msgs[-1]["content"])
         self.last = call
-        reply = self.backend.complete(msgs)
+        reply = self.backend.complete(msgs, answer_schema(targets))
         call.text, call.backend_s = reply.text, reply.wall_s
         answer = parse_answer(reply.text, targets)
         call.answer = answer
