@@ -7,6 +7,7 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -24,13 +25,14 @@ def free_port() -> int:
 def start_server(model_dir: Path, port: int, timeout_s: float = 90.0) -> subprocess.Popen:
     """``asscg serve-slow --model DIR --port P`` in its own process, returned once ``/health`` answers."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
+    log = tempfile.TemporaryFile()  # a file, not a pipe: a server that logs a lot never blocks on it
     proc = subprocess.Popen([sys.executable, "-m", "asscg.cli", "serve-slow", "--model", str(model_dir), "--port",
-                             str(port), "--threads", "1"], cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT)
+                             str(port), "--threads", "1"], cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:
-            raise RuntimeError(f"serve-slow exited with {proc.returncode}: {proc.stdout.read().decode()[-2000:]}")
+            log.seek(0)
+            raise RuntimeError(f"serve-slow exited with {proc.returncode}: {log.read().decode()[-2000:]}")
         try:
             if httpx.get(f"http://127.0.0.1:{port}/health", timeout=1.0).status_code == 200:
                 return proc
