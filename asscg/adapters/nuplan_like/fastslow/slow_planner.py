@@ -374,7 +374,8 @@ class DeliberativePlanner:
         lane, off, f, yields, path, s, v, stop_s, mult, ttc, slc, comf, prog = r[:13]
         ep = min(1.0, max(prog, 0.0) / ref)
         val = mult * (5 * ep + 5 * ttc + 4 * slc + 2 * comf) / 16.0
-        return float(val + 1e-4 * (lane == "route") - 1e-4 * yields + 1e-5 * f)
+        val += 1e-4 * (lane == "route") - 1e-4 * yields + 1e-5 * f  # one sum, added once: as plan() always did
+        return float(val)
 
     @classmethod
     def _pick(cls, rows):
