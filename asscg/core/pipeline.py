@@ -210,7 +210,7 @@ class Run:
         """``save``: a row name; with ``eval.save_episodes`` its episodes go to ``OUT/episodes/<row>/``."""
         episodes = str(self.out / "episodes" / save) if save and self.cfg.eval.save_episodes else ""
         ref = self.ref if adapter is None else dataclasses.replace(self.ref, adapter=adapter)
-        return EpisodeTask(ref, policy, scenario, seed, rollout, _runtime_changes(self.cfg.runtime), keep, salt,
+        return EpisodeTask(ref, policy, scenario, seed, rollout, runtime_changes(self.cfg.runtime), keep, salt,
                            episodes)
 
     def run(self, tasks: Sequence[EpisodeTask], desc: str) -> list[Any]:
@@ -223,7 +223,7 @@ class Run:
 _FAULT_FIELDS = ("fault_rate", "fault_kind", "fault_delay_s", "fault_seed")
 
 
-def _runtime_changes(rt: RuntimeConfig) -> dict[str, Any]:
+def runtime_changes(rt: RuntimeConfig) -> dict[str, Any]:
     """The runtime fields that differ from ``RuntimeConfig()``'s defaults, by name (episode tasks carry only
     these, so a suite's own runtime defaults still apply to the rest)."""
     default = RuntimeConfig()
@@ -234,7 +234,7 @@ def stage_config(cfg: PipelineConfig) -> dict[str, Any]:
     """The config as stage records see it: fault-drill settings at their defaults are left out, so folders made
     before those options existed stay reusable (a drill's settings are recorded and kept apart)."""
     data = to_dict(cfg)
-    changed = _runtime_changes(cfg.runtime)
+    changed = runtime_changes(cfg.runtime)
     for name in _FAULT_FIELDS:
         if name not in changed:
             data["runtime"].pop(name, None)
@@ -325,7 +325,7 @@ def collect_behaviour(run: Run, stem: Path, tag: str, seed: int, round_idx: int,
     # The R rollouts of a scene run in lockstep: one batched gate call per frame for all of them.
     tasks = [GroupTask(run.ref, spec, s,
                        tuple(seed * 1_000_003 + round_idx * 10_007 + r for r in range(c.rollouts)),
-                       tuple(range(c.rollouts)), _runtime_changes(run.cfg.runtime), True, 11) for s in scenes]
+                       tuple(range(c.rollouts)), runtime_changes(run.cfg.runtime), True, 11) for s in scenes]
     return _collect(run, run.out / "logs" / f"{tag}_seed{seed}_round{round_idx}", tasks, f"{tag} round {round_idx}")
 
 

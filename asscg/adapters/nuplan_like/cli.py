@@ -106,7 +106,7 @@ def grid(out: Path = typer.Option(..., "--out", "-o", help="output directory"),
          overrides: Optional[list[str]] = OVERRIDES):
     """Fixed-schedule grid: every scene under every_K (K in 1,3,5,10,20,50,100), never, first_then_cache (resumes)."""
     from asscg.core.config import ConfigError
-    from asscg.core.pipeline import _runtime_dict
+    from asscg.core.pipeline import runtime_changes
 
     from .tools.grid import SCHEDULES, print_summary, run_grid
 
@@ -123,7 +123,7 @@ def grid(out: Path = typer.Option(..., "--out", "-o", help="output directory"),
     try:
         summary = run_grid(_split_scenes(split, max_per_type, options), out, executor=executor or cfg.executor,
                            workers=workers or cfg.workers or 1, schedules=rows, suite_options=dict(b.options),
-                           adapter=b.adapter, runtime=_runtime_dict(cfg.runtime),
+                           adapter=b.adapter, runtime=runtime_changes(cfg.runtime),
                            adapter_options=adapter_options or None)
     except (ConfigError, KeyError, ValueError) as exc:
         _fail(str(exc))
