@@ -13,6 +13,7 @@ p_stale: 0.25
 p_first: 0.0
 max_stale: 45
 slow_budget: 2
+feature_version: 1
 injection_lr_mult: 3.0
 base_lr_mult_iii: 0.3
 null_weight: 1.0
