@@ -49,7 +49,8 @@ def row(weights: str, run_dir: str) -> dict:
     out = {"weights": str(weights), "run": str(run_dir), "scenes_per_type": cfg.get("max_per_type"),
            "feature_version": cfg.get("feature_version", 1), "slow_budget": cfg.get("slow_budget"),
            "dagger_rounds": cfg.get("dagger_rounds"), "samples": stats.get("samples"),
-           "data_mb": round(sum(r.get("bytes", 0) for r in rounds) / 2**20, 1) if rounds else None,
+           "data_mib": round(sum(r.get("bytes", 0) for r in rounds) / 2**20, 1) if rounds else None,
+           # wall of the run that wrote the checkpoint from the end of round 0; a resumed run counts only its part
            "rounds": rounds, "train_s": stats.get("train_s"),
            "ade_null_m": stats.get("ade_null_m"), "ade_guided_m": stats.get("ade_guided_m"),
            "split": res["split"], "n_scenes": rows["never"]["n_scenes"]}
@@ -77,12 +78,12 @@ def main(argv: list[str] | None = None) -> None:
     if len(kinds) > 1:
         raise SystemExit(f"nuplan_planner_scaling: rows were scored on different scene sets {sorted(kinds)}")
     rows.sort(key=lambda r: (r["scenes_per_type"] or 0))
-    print(f"| scenes/type | features | samples | data MB | train s | never | always | first_then_cache | "
+    print(f"| scenes/type | features | samples | data MiB | never | always | first_then_cache | "
           f"always - never |  ({rows[0]['split']}, {rows[0]['n_scenes']} scenes)")
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['scenes_per_type']} | v{r['feature_version']} | {r['samples']} | {r['data_mb']} | "
-              f"{r['train_s']} | {r['never']:.2f} | {r['always']:.2f} | {r['first_then_cache']:.2f} | "
+        print(f"| {r['scenes_per_type']} | v{r['feature_version']} | {r['samples']} | {r['data_mib']} | "
+              f"{r['never']:.2f} | {r['always']:.2f} | {r['first_then_cache']:.2f} | "
               f"{r['always_minus_never']:+.2f} |")
     atomic_write_json(args.out, {"what": "val score of the fast planner against its training data",
                                  "command": "python bench/nuplan_planner_scaling.py " + " ".join(
