@@ -100,6 +100,7 @@ def main(argv: list[str] | None = None) -> None:
         for s, style in zip(SCHEDULES, ("o-", "s-", "^--")):
             ax.plot(x, [r[s] for r in rows], style, label=s)
         ax.set_xscale("log")
+        ax.minorticks_off()  # log-axis minor labels (4x10^0, ...) would clutter a 2-3 point axis
         ax.set_xticks(x, [str(v) for v in x])
         ax.set_xlabel("training scenes per type")
         ax.set_ylabel(f"score on {rows[0]['split']} ({rows[0]['n_scenes']} scenes)")
