@@ -94,15 +94,10 @@ class OpenAIChatBackend:
         try:
             resp = self.client.chat.completions.create(model=cfg.model, messages=messages, max_tokens=cfg.max_tokens,
                                                        temperature=cfg.temperature, **kwargs)
-        except self._openai.BadRequestError as exc:
+        except (self._openai.BadRequestError, self._openai.UnprocessableEntityError) as exc:  # HTTP 400 / 422
             if not (self._use_schema and cfg.json_schema == "auto"):
                 raise BackendError(f"{self.url}: request refused: {exc}") from exc
             self._use_schema = False  # the server does not take response_format: ask without it from now on
-            return self.complete(messages, schema)
-        except self._openai.UnprocessableEntityError as exc:
-            if not (self._use_schema and cfg.json_schema == "auto"):
-                raise BackendError(f"{self.url}: request refused: {exc}") from exc
-            self._use_schema = False
             return self.complete(messages, schema)
         except self._openai.APITimeoutError as exc:
             raise BackendError(f"{self.url}: no answer within {cfg.timeout_s} s (timeout)") from exc

@@ -22,14 +22,15 @@ from typing import Any
 
 from asscg.llm.backends import ChatBackend, make_backend
 from asscg.llm.config import BackendConfig
+from asscg.llm.server import BUILTIN_MODEL_DIR
 
 from ..fastslow.slow_planner import DeliberativePlanner, SlowDecision
-from ..paths import CONFIG_DIR
 from .grammar import ANSWER_SCHEMA, DrivingAnswer, answer_schema, format_answer, parse_answer
 from .prompt import messages
 
-DRIVING_LM_DIR = CONFIG_DIR / "weights" / "driving_lm"
-"""The built-in driving LM's checkpoint directory (``python -m asscg.adapters.nuplan_like.llm.distill``)."""
+DRIVING_LM_DIR = BUILTIN_MODEL_DIR
+"""The built-in driving LM's checkpoint directory (``python -m asscg.adapters.nuplan_like.llm.distill``; the one
+``asscg serve-slow`` serves without ``--model``)."""
 
 SLOW_KINDS = ("deliberative", "language")
 
