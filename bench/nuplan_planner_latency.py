@@ -12,7 +12,9 @@ taken on each frame's observation where the gate decides. Budgets are a real kno
 
     python bench/nuplan_planner_latency.py --out bench/results/nuplan_planner_latency.json [--scenes 3] [--weights STEM]
 
-The default budget is the one the weights were trained with (``train_config.slow_budget`` in their JSON).
+The default budget is the one the weights were trained with (``train_config.slow_budget`` in their JSON), and so
+is the mode selection (``--mode-selection``); with ``safe`` the fast planner is also timed choosing its most
+probable mode (``learned``) on the same frames, and the ratio of the two is printed.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from asscg.adapters.nuplan_like.benchmark import NuplanLikeBenchmark  # noqa: E402
 from asscg.adapters.nuplan_like.fastslow.adapter import FastSlowAdapter  # noqa: E402
+from asscg.adapters.nuplan_like.fastslow.mode_selection import SELECTIONS  # noqa: E402
 from asscg.adapters.nuplan_like.fastslow.slow_planner import DeliberativePlanner, SlowPlannerTimer  # noqa: E402
 from asscg.core.io import atomic_write_json  # noqa: E402
 from asscg.core.policies import make_policy  # noqa: E402
@@ -48,10 +51,11 @@ class _Timed:
     learned = False
     privileged = False
 
-    def __init__(self, stepper, timers, every, fast, slow):
+    def __init__(self, stepper, timers, every, fast, slow, baseline=None, fast_baseline=None):
         self.base = make_policy("always")
         self.name = self.base.name
         self.stepper, self.timers, self.every, self.fast, self.slow = stepper, timers, every, fast, slow
+        self.baseline, self.fast_baseline = baseline, fast_baseline
 
     def reset(self, context):
         self.base.reset(context)
@@ -61,6 +65,10 @@ class _Timed:
         t0 = time.perf_counter()
         adapter.plan_fast(obs, adapter.encode(obs), None)
         self.fast.append(time.perf_counter() - t0)
+        if self.baseline is not None:
+            t0 = time.perf_counter()
+            self.baseline.plan_fast(obs, self.baseline.encode(obs), None)
+            self.fast_baseline.append(time.perf_counter() - t0)
         if inp.frame % self.every == 0:
             for b, timer in self.timers.items():
                 t0 = time.perf_counter()
@@ -79,20 +87,26 @@ def main(argv=None) -> dict:
     ap.add_argument("--budgets", default="0,1,2,3")
     ap.add_argument("--every", type=int, default=3, help="time the slow planner on every N-th frame")
     ap.add_argument("--weights", default=None, help="fast-planner checkpoint stem (default: the committed weights)")
+    ap.add_argument("--mode-selection", default=None, choices=SELECTIONS,
+                    help="how the fast planner picks its mode (default: what the weights were trained with)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     bench = NuplanLikeBenchmark()
-    adapter = FastSlowAdapter(bench) if args.weights is None else FastSlowAdapter(bench, weights=args.weights)
+    options = {"mode_selection": args.mode_selection, **({} if args.weights is None else {"weights": args.weights})}
+    adapter = FastSlowAdapter(bench, **options)
+    baseline = None
+    if adapter.mode_selection != "learned":  # the same network picking its most probable mode, same frames
+        baseline = FastSlowAdapter(bench, model=adapter.model, slow=adapter.slow, mode_selection="learned")
     default_budget = adapter.slow.budget
     budgets = [int(b) for b in args.budgets.split(",")]
     timers = {b: SlowPlannerTimer(DeliberativePlanner(budget=b)) for b in budgets}
-    fast, slow = [], {b: [] for b in budgets}
+    fast, fast_baseline, slow = [], [], {b: [] for b in budgets}
     e2e, e2e_fast, e2e_slow = [], [], []
     for t in args.types.split(","):
         for i in range(args.scenes):
             sc = Scenario(f"{t}/{args.seed_base + i}", t, args.seed_base + i)
             stepper = EpisodeStepper(bench, adapter, sc, policy_name="always").start()
-            ep = run_stepper(stepper, _Timed(stepper, timers, args.every, fast, slow))
+            ep = run_stepper(stepper, _Timed(stepper, timers, args.every, fast, slow, baseline, fast_baseline))
             # the always row's own frame time excludes the isolated timings (they run inside the gate's time)
             e2e += [f.frame_s - f.gate_s for f in ep.frames]
             e2e_fast += [f.encode_s + f.fast_s for f in ep.frames]
@@ -101,9 +115,17 @@ def main(argv=None) -> dict:
     res = {"fast_alone": _ms(fast), "slow_alone": {str(b): _ms(v) for b, v in slow.items()},
            "always_query_end_to_end": _ms(e2e), "always_query_fast_part": _ms(e2e_fast),
            "always_query_slow_part": _ms(e2e_slow), "default_budget": default_budget,
-           "weights": args.weights or "committed", "threads": torch.get_num_threads()}
+           "weights": args.weights or "committed", "mode_selection": adapter.mode_selection,
+           "threads": torch.get_num_threads()}
+    if baseline is not None:
+        res["fast_alone_learned_selection"] = _ms(fast_baseline)
+        res["selection_cost_ratio"] = res["fast_alone"]["mean_ms"] / res["fast_alone_learned_selection"]["mean_ms"]
     res["slow_fast_ratio"] = {b: res["slow_alone"][b]["mean_ms"] / res["fast_alone"]["mean_ms"] for b in res["slow_alone"]}
-    print(f"fast alone       {res['fast_alone']['mean_ms']:.2f} ms/frame (median {res['fast_alone']['median_ms']:.2f})")
+    print(f"fast alone       {res['fast_alone']['mean_ms']:.2f} ms/frame (median {res['fast_alone']['median_ms']:.2f}, "
+          f"{adapter.mode_selection} mode selection)")
+    if baseline is not None:
+        print(f"  learned selection {res['fast_alone_learned_selection']['mean_ms']:.2f} ms/frame on the same frames: "
+              f"safe / learned {res['selection_cost_ratio']:.2f}x")
     for b in res["slow_alone"]:
         print(f"slow budget {b}    {res['slow_alone'][b]['mean_ms']:.2f} ms/call  ratio {res['slow_fast_ratio'][b]:.1f}"
               + ("  (default)" if int(b) == default_budget else ""))

@@ -22,6 +22,8 @@ import json
 import sys
 from pathlib import Path
 
+import yaml
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from asscg.core.io import atomic_write_json  # noqa: E402
@@ -46,7 +48,13 @@ def row(weights: str, run_dir: str) -> dict:
     if missing:
         raise SystemExit(f"nuplan_planner_scaling: {run_dir}/results.json has no row {missing}")
     rounds = stats.get("rounds", [])
+    # the selection the eval ran with: its adapter option, else the one the weights record (the adapter's default)
+    run_cfg = yaml.safe_load((Path(run_dir) / "config.yaml").read_text()) if (Path(run_dir) / "config.yaml").is_file() \
+        else {}
+    options = ((run_cfg or {}).get("benchmark") or {}).get("adapter_options") or {}
+    selection = options.get("mode_selection") or cfg.get("mode_selection", "learned")
     out = {"weights": str(weights), "run": str(run_dir), "scenes_per_type": cfg.get("max_per_type"),
+           "mode_selection": selection,
            "feature_version": cfg.get("feature_version", 1), "slow_budget": cfg.get("slow_budget"),
            "dagger_rounds": cfg.get("dagger_rounds"), "samples": stats.get("samples"),
            "data_mib": round(sum(r.get("bytes", 0) for r in rounds) / 2**20, 1) if rounds else None,
@@ -77,12 +85,13 @@ def main(argv: list[str] | None = None) -> None:
     kinds = {(r["split"], r["n_scenes"]) for r in rows}
     if len(kinds) > 1:
         raise SystemExit(f"nuplan_planner_scaling: rows were scored on different scene sets {sorted(kinds)}")
-    rows.sort(key=lambda r: (r["scenes_per_type"] or 0))
-    print(f"| scenes/type | features | samples | data MiB | never | always | first_then_cache | "
+    rows.sort(key=lambda r: (r["mode_selection"], r["scenes_per_type"] or 0))
+    print(f"| scenes/type | features | selection | samples | data MiB | never | always | first_then_cache | "
           f"always - never |  ({rows[0]['split']}, {rows[0]['n_scenes']} scenes)")
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---:|---:|---|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['scenes_per_type']} | v{r['feature_version']} | {r['samples']} | {r['data_mib']} | "
+        print(f"| {r['scenes_per_type']} | v{r['feature_version']} | {r['mode_selection']} | {r['samples']} | "
+              f"{r['data_mib']} | "
               f"{r['never']:.2f} | {r['always']:.2f} | {r['first_then_cache']:.2f} | "
               f"{r['always_minus_never']:+.2f} |")
     atomic_write_json(args.out, {"what": "val score of the fast planner against its training data",
@@ -95,17 +104,22 @@ def main(argv: list[str] | None = None) -> None:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, ax = plt.subplots(figsize=(5.5, 3.6))
-        x = [r["scenes_per_type"] for r in rows]
-        for s, style in zip(SCHEDULES, ("o-", "s-", "^--")):
-            ax.plot(x, [r[s] for r in rows], style, label=s)
+        fig, ax = plt.subplots(figsize=(6.0, 3.8))
+        selections = sorted({r["mode_selection"] for r in rows})
+        x_all = sorted({r["scenes_per_type"] for r in rows})
+        for sel, line in zip(selections, ("-", "--")):
+            part = [r for r in rows if r["mode_selection"] == sel]
+            x = [r["scenes_per_type"] for r in part]
+            for s, (marker, colour) in zip(SCHEDULES, (("o", "C0"), ("s", "C1"), ("^", "C2"))):
+                ax.plot(x, [r[s] for r in part], marker + line, color=colour,
+                        label=s if len(selections) == 1 else f"{s} ({sel})")
         ax.set_xscale("log")
         ax.minorticks_off()  # log-axis minor labels (4x10^0, ...) would clutter a 2-3 point axis
-        ax.set_xticks(x, [str(v) for v in x])
+        ax.set_xticks(x_all, [str(v) for v in x_all])
         ax.set_xlabel("training scenes per type")
         ax.set_ylabel(f"score on {rows[0]['split']} ({rows[0]['n_scenes']} scenes)")
         ax.grid(alpha=0.3)
-        ax.legend()
+        ax.legend(fontsize=7, ncol=2 if len(selections) > 1 else 1)
         fig.tight_layout()
         Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(args.plot, dpi=120)

@@ -19,6 +19,8 @@ p_first: 0.0
 max_stale: 45
 slow_budget: 8
 feature_version: 2
+# the planner drives (aggregation rounds, evaluation) with the safety-aware choice among its modes
+mode_selection: safe
 injection_lr_mult: 3.0
 base_lr_mult_iii: 0.3
 null_weight: 1.0

@@ -556,8 +556,21 @@ def test_training_collection_caches_each_scene_and_resumes(tmp_path, monkeypatch
     d4 = training.collect(small, 1, driver)
     assert len(labelled) == 14 and set(d4["episode"].tolist()) == set(range(1000, 1014))
     assert len(list((tmp_path / "nuplan_like" / "fastslow_data").rglob("fast_*"))) == 1
+    # the same weights driving with the safety-aware mode selection reach other states: another folder, and the
+    # workers rebuild the driver with that selection
+    drivers: list[str] = []
+    monkeypatch.setattr(training, "collect_scene",
+                        lambda bench, scenario, stride, slow, driver=None, *a, **k:
+                        drivers.append(driver.mode_selection) or fake_scene(bench, scenario, stride, slow))
+    training._driver.cache_clear()
+    safe = FastSlowAdapter(model=driver.model, slow_budget=0, mode_selection="safe")
+    training.collect(small, 1, safe)
+    assert drivers == ["safe"] * 14
+    assert len(list((tmp_path / "nuplan_like" / "fastslow_data").rglob("fast_*"))) == 2
     with pytest.raises(ValueError, match="executor must be one of"):
         training.FastTrainConfig(executor="threads")
+    with pytest.raises(ValueError, match="mode_selection must be one of"):
+        training.FastTrainConfig(mode_selection="best")
 
 
 def test_stage_i_resumes_at_the_interrupted_aggregation_round(tmp_path, monkeypatch):

@@ -39,6 +39,7 @@ from ..world.observation import Observation, project
 from ..world.trajectory import Trajectory
 from . import features as fx
 from .fast_model import N_STEPS, STEP_S, FastPlanner, FastPlannerConfig, batch_one
+from .mode_selection import SELECTIONS, SafetyCheck, candidate_modes, select_safe
 from .slow_planner import GUIDANCE_DIM, DeliberativePlanner, SlowPlannerTimer, encode_decision
 
 ADAPTER_NAME = "nuplan_like_fastslow"
@@ -48,6 +49,8 @@ TRAIN_COMMAND = "python -m asscg.adapters.nuplan_like.fastslow.training"
 FRAME_S = 0.1  # simulation step [s]
 DEFAULT_SLOW_BUDGET = 2
 """The slow planner's budget for a planner whose weights do not name the one they were trained with."""
+DEFAULT_MODE_SELECTION = "learned"
+"""The mode selection of a planner whose weights do not name one (all weights trained before it existed)."""
 
 
 def model_meta(cfg: FastPlannerConfig) -> dict[str, Any]:
@@ -145,6 +148,11 @@ class FastSlowAdapter:
         signals: the scalar signals offered to hand-designed rows (``difficulty``, ``uncertainty`` triggers);
             ``uncertainty`` costs one more decoder pass per frame (counted in the encode time), so it is computed
             only when listed here or in ``cues``.
+        mode_selection: how the trajectory is picked among the decoder's modes (:mod:`.mode_selection`):
+            ``"learned"`` (the most probable) or ``"safe"`` (the most probable that a constant-velocity check of
+            the agents in the fast range finds clear, else braked variants); ``None``: what the weights were
+            trained with (their ``train_config.mode_selection``; ``"learned"`` for weights that do not say).
+        safety: the settings of ``"safe"`` (default ``SafetyCheck()``).
     """
 
     name = ADAPTER_NAME
@@ -155,16 +163,23 @@ class FastSlowAdapter:
                  slow_budget: int | None = None, slow: Any = None,
                  model: FastPlanner | None = None, seed: int = 0, slow_planner: dict | None = None,
                  reanchor: bool = False, guidance_horizon_s: float | None = None, cues: tuple[str, ...] = (),
-                 signals: tuple[str, ...] = ("difficulty",)):
-        trained_budget = DEFAULT_SLOW_BUDGET
+                 signals: tuple[str, ...] = ("difficulty",), mode_selection: str | None = None,
+                 safety: SafetyCheck | dict | None = None):
+        trained_budget, trained_selection = DEFAULT_SLOW_BUDGET, DEFAULT_MODE_SELECTION
         if model is None:
             if weights is None:
                 torch.manual_seed(seed)
                 model = FastPlanner(FastPlannerConfig()).eval()
             else:
                 model, meta = load_fast_planner(weights)
-                trained_budget = int(meta.get("train_config", {}).get("slow_budget", DEFAULT_SLOW_BUDGET))
+                recipe = meta.get("train_config", {})
+                trained_budget = int(recipe.get("slow_budget", DEFAULT_SLOW_BUDGET))
+                trained_selection = str(recipe.get("mode_selection", DEFAULT_MODE_SELECTION))
         slow_budget = trained_budget if slow_budget is None else slow_budget
+        self.mode_selection = trained_selection if mode_selection is None else mode_selection
+        if self.mode_selection not in SELECTIONS:
+            raise ValueError(f"{self.name}: mode_selection must be one of {SELECTIONS}, got {self.mode_selection!r}")
+        self.safety = SafetyCheck(**safety) if isinstance(safety, dict) else (safety or SafetyCheck())
         self.model = model.eval()
         self.features = model.cfg.features
         self.token_dim = model.cfg.d_model
@@ -247,7 +262,10 @@ class FastSlowAdapter:
         elif self.reanchor and age > 0 and guidance.payload is not None:
             latent = encode_decision(guidance.payload, observation, elapsed_s=age * FRAME_S)
         traj, probs = self.plan_modes(tokens, latent, age if self.model.cfg.age_input else 0)
-        return route_frame_trajectory(observation, traj[int(np.argmax(probs))])
+        if self.mode_selection == "learned":
+            return route_frame_trajectory(observation, traj[int(np.argmax(probs))])
+        modes = {m: route_frame_trajectory(observation, traj[m]) for m in candidate_modes(probs, self.safety)}
+        return select_safe(observation, modes, probs, self.safety)[0]
 
 
 def _difficulty(feats: dict) -> float:

@@ -54,6 +54,7 @@ from ..planners.expert import ExpertPlanner
 from ..world.scenarios import GENERATOR_VERSION
 from . import features as fx
 from .adapter import DEFAULT_WEIGHTS, OUT_SCALE, FastSlowAdapter, model_meta, route_frame_target, save_fast_planner
+from .mode_selection import SELECTIONS
 from .fast_model import FastPlanner, FastPlannerConfig, slow_plan_anchor, to_torch
 from .slow_planner import GUIDANCE_DIM, DeliberativePlanner, encode_decision
 
@@ -82,6 +83,8 @@ class FastTrainConfig:
         guided_dagger_every: after stage (iii), one aggregation round per entry: the guided planner drives every
         training scene querying every K frames (150 = First-then-Cache), the expert labels the states it reaches,
         and stage (iii) continues for ``epochs_iii // 2`` epochs on all data. Empty = none.
+        mode_selection: how the planner picks among its modes when it drives the aggregation rounds and, recorded
+        in the checkpoint, when it is evaluated (``"learned"`` | ``"safe"``, see ``mode_selection.py``).
         out: checkpoint stem; seed: torch / sampling seed.
         executor / workers: where the scenes are labelled (``serial``, ``local`` process pool, ``ray``); each
         scene is cached on its own, so an interrupted collection resumes.
@@ -109,6 +112,7 @@ class FastTrainConfig:
     age_input: bool = False
     age_gate: bool = False
     guided_dagger_every: tuple[int, ...] = ()
+    mode_selection: str = "learned"
     seed: int = 0
     out: str = str(DEFAULT_WEIGHTS)
     executor: str = "local"
@@ -118,6 +122,9 @@ class FastTrainConfig:
         fx.feature_spec(self.feature_version)
         if self.executor not in EXECUTORS:
             raise ValueError(f"FastTrainConfig.executor must be one of {EXECUTORS}, got {self.executor!r}")
+        if self.mode_selection not in SELECTIONS:
+            raise ValueError(f"FastTrainConfig.mode_selection must be one of {SELECTIONS}, got "
+                             f"{self.mode_selection!r}")
 
 
 # -- data -------------------------------------------------------------------------------------------------------
@@ -256,6 +263,7 @@ class SceneJob:
         query_every: with a driver, its slow-query stride [frames] (None: unguided).
         path: the scene's ``.npz`` (written atomically; a job whose file exists is skipped).
         feature_version: the features stored (``features.FEATURE_SPECS``).
+        mode_selection: how the driving planner picks among its modes.
     """
 
     scenario: Scenario
@@ -265,18 +273,19 @@ class SceneJob:
     query_every: int | None
     path: str
     feature_version: int = 1
+    mode_selection: str = "learned"
 
 
 @lru_cache(maxsize=2)
-def _driver(stem: str, slow_budget: int) -> FastSlowAdapter:
-    return FastSlowAdapter(weights=stem, slow_budget=slow_budget)
+def _driver(stem: str, slow_budget: int, mode_selection: str) -> FastSlowAdapter:
+    return FastSlowAdapter(weights=stem, slow_budget=slow_budget, mode_selection=mode_selection)
 
 
 def collect_job(job: SceneJob) -> str:
     """Label one scene into ``job.path`` unless it is there (the unit of resume)."""
     path = Path(job.path)
     if not path.is_file():
-        driver = _driver(job.driver, job.slow_budget) if job.driver else None
+        driver = _driver(job.driver, job.slow_budget, job.mode_selection) if job.driver else None
         data = collect_scene(NuplanLikeBenchmark(), job.scenario, job.stride, DeliberativePlanner(budget=job.slow_budget),
                              driver, job.query_every, fx.feature_spec(job.feature_version))
         atomic_write_npz(path, data)
@@ -303,6 +312,8 @@ def collect(cfg: FastTrainConfig, round_idx: int, driver: FastSlowAdapter | None
     stem = None
     if driver is not None:
         # an unguided driver never uses its guidance path, so those weights do not key its data
+        if driver.mode_selection != "learned":  # folders labelled before the selection existed keep their names
+            key["mode_selection"] = driver.mode_selection
         key["driver"] = hashlib.sha256(b"".join(p.detach().numpy().tobytes() for n, p in driver.model.named_parameters()
                                                 if query_every or not n.startswith("guided_"))).hexdigest()[:10]
         stem = _dataset_path(f"drivers/{key['driver']}_{'g' if query_every else 'u'}").with_suffix("")
@@ -311,7 +322,8 @@ def collect(cfg: FastTrainConfig, round_idx: int, driver: FastSlowAdapter | None
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
     folder = _dataset_path(f"scenes/{'expert' if driver is None else 'fast'}_{digest}").with_suffix("")
     jobs = [SceneJob(sc, cfg.stride, cfg.slow_budget, None if stem is None else str(stem), query_every,
-                     str(folder / _scene_file(sc.scene_id)), cfg.feature_version) for sc in scenes]
+                     str(folder / _scene_file(sc.scene_id)), cfg.feature_version,
+                     "learned" if driver is None else driver.mode_selection) for sc in scenes]
     todo = [j for j in jobs if not Path(j.path).is_file()]
     t0 = time.time()
     if todo:
@@ -487,7 +499,8 @@ def _replay_rounds(cfg: FastTrainConfig, stem_i: Path, like: FastPlanner, last: 
     """``data`` + aggregation rounds 1..``last``, each driven by the planner saved before it (its labels are on
     disk, keyed by those weights, so nothing is labelled again unless a scene file is missing)."""
     for r in range(1, last + 1):
-        driver = FastSlowAdapter(model=_round_model(stem_i, r, like), slow_budget=cfg.slow_budget)
+        driver = FastSlowAdapter(model=_round_model(stem_i, r, like), slow_budget=cfg.slow_budget,
+                                 mode_selection=cfg.mode_selection)
         new = collect(cfg, r, driver, record=record)
         data = {k: np.concatenate([data[k], new[k]]) for k in data}
     return data
@@ -532,6 +545,8 @@ def train(cfg: FastTrainConfig) -> Path:
                                           "batch_size", "lr", "weight_decay", "slow_budget", "d_model", "seed")}
     if cfg.feature_version != 1:
         key_i["feature_version"] = cfg.feature_version
+    if cfg.mode_selection != "learned":  # the aggregation rounds are driven with it
+        key_i["mode_selection"] = cfg.mode_selection
     stem_i = _dataset_path("stage_i_" + hashlib.sha256(json.dumps(key_i, sort_keys=True).encode()).hexdigest()[:12]
                            ).with_suffix("")
     cached_i = None
@@ -559,7 +574,7 @@ def train(cfg: FastTrainConfig) -> Path:
             if r != start:
                 save_fast_planner(f"{stem_i}_before_r{r}", model,
                                   {"stage_i_key": key_i, "stage_i_history": {k: v[-1] for k, v in history.items()}})
-            driver = FastSlowAdapter(model=model, slow_budget=cfg.slow_budget)
+            driver = FastSlowAdapter(model=model, slow_budget=cfg.slow_budget, mode_selection=cfg.mode_selection)
             new = collect(cfg, r, driver, record=rounds)
             data = {k: np.concatenate([data[k], new[k]]) for k in data}
             history[f"stage_i_r{r}"] = train_stage(model, data, cfg, guided=False, epochs=max(5, cfg.epochs_i // 2))
@@ -569,7 +584,8 @@ def train(cfg: FastTrainConfig) -> Path:
         model = with_age_input(model, cfg.age_gate)
     history["stage_iii"] = train_stage(model, data, cfg, guided=True, epochs=cfg.epochs_iii)
     if cfg.guided_dagger_every:
-        driver = FastSlowAdapter(model=copy.deepcopy(model).eval(), slow_budget=cfg.slow_budget)
+        driver = FastSlowAdapter(model=copy.deepcopy(model).eval(), slow_budget=cfg.slow_budget,
+                                 mode_selection=cfg.mode_selection)
         for j, k in enumerate(cfg.guided_dagger_every):
             new = collect(cfg, 100 + j, driver, query_every=int(k), record=rounds)
             data = {key: np.concatenate([data[key], new[key]]) for key in data}
