@@ -297,17 +297,29 @@ def verify(paths: list[Path] = typer.Argument(..., help="rollout log directories
 
 @app.command("serve-slow")
 def serve_slow_cmd(model: Optional[Path] = typer.Option(None, "--model", "-m",
-                                                        help="causal-LM checkpoint directory; default: the built-in "
-                                                             "driving LM"),
+                                                        help="causal-LM checkpoint directory; default: a suite's "
+                                                             "built-in one (nuplan_like: the driving LM)"),
                    port: int = typer.Option(8000, "--port", "-p", help="TCP port"),
                    host: str = typer.Option("127.0.0.1", "--host", help="address to listen on"),
                    name: Optional[str] = typer.Option(None, "--name", help="model id served (default: the folder name)"),
+                   benchmark: Optional[str] = typer.Option(
+                       None, "--benchmark", "-b", help="without --model: serve this suite's built-in slow model "
+                                                       "(default: the one registered suite that declares one)"),
                    threads: int = THREADS_OPT):
     """Serve a slow planner's language model as an OpenAI-compatible /v1/chat/completions endpoint (extra llm)."""
     try:
         from .llm.server import serve
     except ImportError as exc:
         _fail(f"serve-slow needs the llm extra (pip install 'asscg[llm]'): {exc}")
+    if model is None:
+        from .core.protocols import ContractError
+        from .core.suite import builtin_slow_model
+
+        try:
+            model, builtin_name = builtin_slow_model(benchmark)
+        except (ContractError, KeyError) as exc:
+            _fail(f"serve-slow: {exc}")
+        name = name or builtin_name
     try:
         serve(model, host=host, port=port, threads=threads, model_name=name)
     except ImportError as exc:

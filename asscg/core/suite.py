@@ -19,6 +19,7 @@ import dataclasses
 import json
 from dataclasses import dataclass
 from functools import lru_cache
+from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from .config import from_dict, to_dict
@@ -37,6 +38,9 @@ class SuiteFactory:
         commands: optional ``() -> typer.Typer`` with the suite's own CLI tools (imported only when used).
         summary: one line for ``asscg list``.
         test_options: options of a tiny instance the contract tests run end to end (None: the defaults).
+        slow_model: optional checkpoint directory of the suite's built-in language-model slow planner, which
+            ``asscg serve-slow`` serves when no ``--model`` is given.
+        slow_model_name: the id it is served under (default: the directory's name).
     """
 
     name: str
@@ -45,6 +49,8 @@ class SuiteFactory:
     commands: Callable[[], Any] | None = None
     summary: str = ""
     test_options: Mapping[str, Any] | None = None
+    slow_model: Path | None = None
+    slow_model_name: str | None = None
 
     def __post_init__(self):
         if not dataclasses.is_dataclass(self.options):
@@ -72,6 +78,23 @@ def suite_factory(name: str) -> SuiteFactory:
         raise ContractError(f"benchmark {name!r} resolves to {entry!r}, which is not a SuiteFactory "
                             "(see asscg.core.suite and docs/adapters.md)")
     return entry
+
+
+def builtin_slow_model(name: str | None = None) -> tuple[Path, str | None]:
+    """(checkpoint directory, served id or None) of the built-in slow model of suite ``name``; with ``name`` None,
+    of the one registered suite that declares one. A ``ContractError`` says which suites have one."""
+    have = {n: e for n, e in BENCHMARKS.registered().items() if isinstance(e, SuiteFactory) and e.slow_model}
+    if name is not None:
+        factory = suite_factory(name)
+        if factory.slow_model is None:
+            raise ContractError(f"benchmark {name!r} declares no built-in slow model (suites that do: "
+                                f"{sorted(have) or 'none'}); pass --model DIR")
+    elif len(have) == 1:
+        (factory,) = have.values()
+    else:
+        raise ContractError(f"no --model given and {len(have)} registered suites declare a built-in slow model "
+                            f"({sorted(have) or 'none'}); pass --model DIR or --benchmark NAME")
+    return Path(factory.slow_model), factory.slow_model_name
 
 
 def resolved_options(name: str, options: Mapping[str, Any] | None) -> dict[str, Any]:

@@ -13,11 +13,6 @@ import time
 import uuid
 from pathlib import Path
 
-BUILTIN_MODEL_DIR = Path(__file__).resolve().parents[2] / "configs" / "nuplan_like" / "weights" / "driving_lm"
-"""The built-in driving LM (distilled from the nuplan_like deliberative planner), served when no ``--model`` is
-given, under the id :data:`BUILTIN_MODEL_NAME`."""
-BUILTIN_MODEL_NAME = "driving-lm"
-
 
 def make_app(lm, model_name: str | None = None):
     """The FastAPI application serving ``lm`` (a :class:`~asscg.llm.local_lm.LocalCausalLM`)."""
@@ -71,16 +66,14 @@ def make_app(lm, model_name: str | None = None):
     return app
 
 
-def serve(model_dir: str | Path | None, host: str = "127.0.0.1", port: int = 8000, threads: int = 1,
+def serve(model_dir: str | Path, host: str = "127.0.0.1", port: int = 8000, threads: int = 1,
           model_name: str | None = None) -> None:
-    """Load the checkpoint (the built-in driving LM when ``model_dir`` is None) and serve it until interrupted;
-    ``model_name``: the id clients name (default: the folder's name; :data:`BUILTIN_MODEL_NAME` for the built-in)."""
+    """Load the checkpoint in ``model_dir`` and serve it until interrupted; ``model_name``: the id clients name
+    (default: the folder's name). ``asscg serve-slow`` without ``--model`` passes a suite's built-in slow model
+    (``SuiteFactory.slow_model``)."""
     import uvicorn
 
     from .local_lm import LocalCausalLM
 
-    path = Path(model_dir) if model_dir is not None else BUILTIN_MODEL_DIR
-    lm = LocalCausalLM(path, threads=threads)
-    if model_name is None and model_dir is None:
-        model_name = BUILTIN_MODEL_NAME
+    lm = LocalCausalLM(Path(model_dir), threads=threads)
     uvicorn.run(make_app(lm, model_name), host=host, port=int(port), log_level="warning")

@@ -9,6 +9,11 @@ from pathlib import Path
 
 CACHE_ENV = "ASSCG_CACHE"
 CONFIG_DIR = Path(__file__).resolve().parents[3] / "configs" / "nuplan_like"
+DRIVING_LM_DIR = CONFIG_DIR / "weights" / "driving_lm"
+"""The built-in driving LM's checkpoint directory (``python -m asscg.adapters.nuplan_like.llm.distill``; what
+``asscg serve-slow`` serves without ``--model``: the suite declares it)."""
+DRIVING_LM_NAME = "driving-lm"
+"""The id the built-in driving LM is served under (``BackendConfig.model``'s default)."""
 
 
 def cache_root() -> Path:

@@ -17,6 +17,7 @@ from asscg.core.protocols import Capability, Suite, SuiteKind, SuiteSplits
 from asscg.core.suite import AdapterEntry, SuiteFactory
 
 from .options import NuplanLikeConfig
+from .paths import DRIVING_LM_DIR, DRIVING_LM_NAME
 
 
 def build_suite(options: NuplanLikeConfig) -> Suite:
@@ -62,6 +63,7 @@ NUPLAN_LIKE = SuiteFactory(
     "nuplan_like", NuplanLikeConfig, build_suite, commands=_commands,
     summary="closed loop, 10 Hz, 150 frames, the 14 nuPlan scenario types on highway-env, nuPlan closed-loop score",
     test_options={"max_per_type": 1},
+    slow_model=DRIVING_LM_DIR, slow_model_name=DRIVING_LM_NAME,
 )
 FAST_SLOW = AdapterEntry("nuplan_like", _fast_slow, "AsyncDriver-style: learned fast planner + deliberative slow planner")
 UNTRAINED = AdapterEntry("nuplan_like", _untrained,

@@ -22,15 +22,12 @@ from typing import Any
 
 from asscg.llm.backends import ChatBackend, make_backend
 from asscg.llm.config import BackendConfig
-from asscg.llm.server import BUILTIN_MODEL_DIR
 
 from ..fastslow.slow_planner import DeliberativePlanner, SlowDecision
+from ..paths import DRIVING_LM_DIR
 from .grammar import ANSWER_SCHEMA, DrivingAnswer, answer_schema, format_answer, parse_answer
 from .prompt import messages
 
-DRIVING_LM_DIR = BUILTIN_MODEL_DIR
-"""The built-in driving LM's checkpoint directory (``python -m asscg.adapters.nuplan_like.llm.distill``; the one
-``asscg serve-slow`` serves without ``--model``)."""
 
 SLOW_KINDS = ("deliberative", "language")
 
