@@ -129,3 +129,4 @@ def test_adapter_mode_selection_option(base_obs):
     tokens = safe.encode(obs)
     a, b = learned.plan_fast(obs, tokens, None), safe.plan_fast(obs, tokens, None)
     assert isinstance(b, Trajectory) and b.xy.shape == a.xy.shape
+

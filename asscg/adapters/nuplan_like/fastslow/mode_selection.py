@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -77,22 +78,31 @@ def _path_arclength(xy: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
 
 
-def braked(traj: Trajectory, speed: float, decel: float) -> Trajectory:
-    """``traj``'s path driven with progress min(its own, braking at ``decel`` [m/s^2] from ``speed`` [m/s])."""
+class _Path(NamedTuple):
+    """A candidate as the check reads it (a :class:`Trajectory`'s arrays, without its validation per variant)."""
+
+    time_s: np.ndarray
+    xy: np.ndarray
+    heading: np.ndarray
+
+
+def _braked(traj: Trajectory | _Path, speed: float, decel: float) -> _Path:
     t = np.asarray(traj.time_s, float)
     xy = np.asarray(traj.xy, float)
     s_nodes = _path_arclength(xy)
-    t_stop = speed / decel
-    tb = np.minimum(t, t_stop)
-    s_brake = speed * tb - 0.5 * decel * tb ** 2
-    s = np.minimum(s_nodes, s_brake)
     if s_nodes[-1] < 1e-6:
-        return traj
+        return _Path(t, xy, np.asarray(traj.heading, float))
+    tb = np.minimum(t, speed / decel)
+    s = np.minimum(s_nodes, speed * tb - 0.5 * decel * tb ** 2)
     keep = np.concatenate([[True], np.diff(s_nodes) > 1e-9])
     sk, xk = s_nodes[keep], xy[keep]
     heads = np.unwrap(np.asarray(traj.heading, float)[keep])
-    new_xy = np.stack([np.interp(s, sk, xk[:, 0]), np.interp(s, sk, xk[:, 1])], -1)
-    return Trajectory(t, new_xy, np.interp(s, sk, heads), traj.scene)
+    return _Path(t, np.stack([np.interp(s, sk, xk[:, 0]), np.interp(s, sk, xk[:, 1])], -1), np.interp(s, sk, heads))
+
+
+def braked(traj: Trajectory, speed: float, decel: float) -> Trajectory:
+    """``traj``'s path driven with progress min(its own, braking at ``decel`` [m/s^2] from ``speed`` [m/s])."""
+    return Trajectory(*_braked(traj, speed, decel), traj.scene)
 
 
 def _visible_agents(obs: Observation) -> np.ndarray:
@@ -187,7 +197,7 @@ def select_safe(obs: Observation, modes: Mapping[int, Trajectory] | Sequence[Tra
     cands, keys, first = [], [], np.zeros(0)
     for decels in ((0.0,), tuple(check.brake_decels)):
         new = [(m, a) for a in decels for m in order]
-        batch = [modes[m] if a == 0.0 else braked(modes[m], speed, a) for m, a in new]
+        batch = [modes[m] if a == 0.0 else _braked(modes[m], speed, a) for m, a in new]
         cands += batch
         keys += new
         first = np.concatenate([first, first_contact(obs, batch, check)])
@@ -198,4 +208,7 @@ def select_safe(obs: Observation, modes: Mapping[int, Trajectory] | Sequence[Tra
         i = int(clear[0])  # candidates are in preference order
     else:
         i = int(np.flatnonzero(first == first.max())[-1])  # the strongest braking among the latest contacts
-    return cands[i], {"mode": keys[i][0], "decel": keys[i][1], "clear": bool(len(clear))}
+    chosen = cands[i]
+    if isinstance(chosen, _Path):
+        chosen = Trajectory(*chosen, modes[keys[i][0]].scene)
+    return chosen, {"mode": keys[i][0], "decel": keys[i][1], "clear": bool(len(clear))}
