@@ -19,7 +19,8 @@ p_first: 0.0
 max_stale: 45
 slow_budget: 8
 feature_version: 2
-# the planner drives (aggregation rounds, evaluation) with the safety-aware choice among its modes
+# the planner drives (aggregation rounds, evaluation) with the safety-aware choice among its modes; the committed
+# 3- and 15-per-type candidates were trained before this line (mode_selection: learned drove their round 1)
 mode_selection: safe
 injection_lr_mult: 3.0
 base_lr_mult_iii: 0.3

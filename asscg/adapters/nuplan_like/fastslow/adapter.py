@@ -149,8 +149,8 @@ class FastSlowAdapter:
             ``uncertainty`` costs one more decoder pass per frame (counted in the encode time), so it is computed
             only when listed here or in ``cues``.
         mode_selection: how the trajectory is picked among the decoder's modes (:mod:`.mode_selection`):
-            ``"learned"`` (the most probable) or ``"safe"`` (the most probable that a constant-velocity check of
-            the agents in the fast range finds clear, else braked variants); ``None``: what the weights were
+            ``"learned"`` (the most probable) or ``"safe"`` (the most probable that a kinematic forecast of the
+            agents in the fast range finds clear, else braked variants); ``None``: what the weights were
             trained with (their ``train_config.mode_selection``; ``"learned"`` for weights that do not say).
         safety: the settings of ``"safe"`` (default ``SafetyCheck()``).
     """

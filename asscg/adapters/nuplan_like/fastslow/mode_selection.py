@@ -67,6 +67,7 @@ class SafetyCheck:
         decels = tuple(float(a) for a in self.brake_decels)
         if any(not a > 0 for a in decels) or list(decels) != sorted(decels):
             raise ValueError(f"SafetyCheck: brake_decels must be positive and ascending, got {self.brake_decels}")
+        object.__setattr__(self, "brake_decels", decels)  # a YAML list arrives as a list: keep the frozen tuple
         if not 0 <= self.min_prob < 1:
             raise ValueError(f"SafetyCheck: min_prob must be in [0, 1), got {self.min_prob}")
         if self.width_margin_m < 0 or self.length_margin_m < 0:
