@@ -34,6 +34,11 @@ def _mean(values: Iterable[float]) -> float:
     return float(np.mean(values)) if values else float("nan")
 
 
+def _query_rate(episodes: Sequence[EpisodeRecord], costly: int) -> float:
+    decided = [f.action for ep in episodes for f in ep.frames if f.action >= 0]
+    return sum(a == costly for a in decided) / max(len(decided), 1)
+
+
 def aggregate(policy: str, episodes: Sequence[EpisodeRecord], action_names: Sequence[str], costly: int,
               *, privileged: bool = False, learned: bool = False) -> dict[str, Any]:
     """One result row from the episodes of one policy (possibly several seeds, grouped by ``ep.seed``).
@@ -45,6 +50,8 @@ def aggregate(policy: str, episodes: Sequence[EpisodeRecord], action_names: Sequ
     for ep in episodes:
         by_seed[ep.meta.get("train_seed", ep.seed)].append(ep)
     seed_scores = [_mean(e.score for e in eps) for _, eps in sorted(by_seed.items())]
+    # per seed as well as pooled: a mean with a large std says little until one sees which seed fell
+    seed_query_rates = [_query_rate(eps, costly) for _, eps in sorted(by_seed.items())]
     frames = [f for ep in episodes for f in ep.frames]
     actions = np.array([f.action for f in frames if f.action >= 0], dtype=int)
     counts = np.bincount(actions, minlength=len(action_names)) if actions.size else np.zeros(len(action_names))
@@ -63,6 +70,8 @@ def aggregate(policy: str, episodes: Sequence[EpisodeRecord], action_names: Sequ
         "score": _mean(seed_scores),
         "score_std": float(np.std(seed_scores)) if len(seed_scores) > 1 else 0.0,
         "seeds": sorted(by_seed),
+        "seed_scores": seed_scores,
+        "seed_query_rates": seed_query_rates,
         "components": {k: _mean(v) for k, v in sorted(comps.items())},
         "query_rate": n_slow / n_frames,
         "avg_query_interval": (n_frames / n_slow) if n_slow else None,

@@ -4,7 +4,10 @@ import math
 
 import pytest
 
+from asscg.core.protocols import ScoreBreakdown
+from asscg.core.records import EpisodeRecord, FrameRecord
 from asscg.core.report import (
+    aggregate,
     collapsed_action,
     fixed_front_rows,
     flag_collapse,
@@ -16,6 +19,24 @@ from asscg.core.report import (
     print_results,
     score_vs_compute_figure,
 )
+
+
+def _episode(scene: str, train_seed: int, score: float, actions: list[int]) -> EpisodeRecord:
+    frames = [FrameRecord(frame=t, proposed=a, action=a) for t, a in enumerate(actions)]
+    return EpisodeRecord(f"{scene}/sft/0", scene, "calm", "val", "sft", 0, 0, frames,
+                         ScoreBreakdown(score, {"progress": score / 100}), meta={"train_seed": train_seed})
+
+
+def test_learned_row_keeps_each_seeds_score_and_query_rate():
+    # QUERY = 0, CACHE = 1; seed 0 queries half its frames, seed 1 a quarter; the forced frame -1 is not counted
+    eps = [_episode("a", 0, 80.0, [0, 1, 0, 1]), _episode("b", 0, 60.0, [0, 1, 0, 1]),
+           _episode("a", 1, 40.0, [0, 1, 1, 1, -1]), _episode("b", 1, 20.0, [0, 1, 1, 1])]
+    row = aggregate("sft", eps, ("QUERY", "CACHE", "DROP"), costly=0, learned=True)
+    assert row["seeds"] == [0, 1]
+    assert row["seed_scores"] == [70.0, 30.0]
+    assert row["seed_query_rates"] == [0.5, 0.25]
+    assert row["score"] == 50.0 and row["score_std"] == 20.0
+    assert row["query_rate"] == 3 / 8
 
 
 def test_pareto_front_is_the_upper_left_envelope():
