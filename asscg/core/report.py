@@ -34,9 +34,16 @@ def _mean(values: Iterable[float]) -> float:
     return float(np.mean(values)) if values else float("nan")
 
 
-def _query_rate(episodes: Sequence[EpisodeRecord], costly: int) -> float:
-    decided = [f.action for ep in episodes for f in ep.frames if f.action >= 0]
-    return sum(a == costly for a in decided) / max(len(decided), 1)
+def _action_counts(episodes: Sequence[EpisodeRecord], n_actions: int) -> np.ndarray:
+    """[A] how often each action was applied over the decided frames (action >= 0)."""
+    actions = np.array([f.action for ep in episodes for f in ep.frames if f.action >= 0], dtype=int)
+    return np.bincount(actions, minlength=n_actions) if actions.size else np.zeros(n_actions, dtype=int)
+
+
+def _action_ratio(episodes: Sequence[EpisodeRecord], action_names: Sequence[str]) -> dict[str, float]:
+    counts = _action_counts(episodes, len(action_names))
+    n = max(int(counts.sum()), 1)
+    return {name: float(counts[i]) / n for i, name in enumerate(action_names)}
 
 
 def aggregate(policy: str, episodes: Sequence[EpisodeRecord], action_names: Sequence[str], costly: int,
@@ -50,11 +57,11 @@ def aggregate(policy: str, episodes: Sequence[EpisodeRecord], action_names: Sequ
     for ep in episodes:
         by_seed[ep.meta.get("train_seed", ep.seed)].append(ep)
     seed_scores = [_mean(e.score for e in eps) for _, eps in sorted(by_seed.items())]
-    # per seed as well as pooled: a mean with a large std says little until one sees which seed fell
-    seed_query_rates = [_query_rate(eps, costly) for _, eps in sorted(by_seed.items())]
+    # per seed as well as pooled: a mean with a large std says little until one sees which seed fell, and one
+    # seed that collapsed to always-Query and one that never queries pool into a plausible-looking ratio
+    seed_ratios = [_action_ratio(eps, action_names) for _, eps in sorted(by_seed.items())]
     frames = [f for ep in episodes for f in ep.frames]
-    actions = np.array([f.action for f in frames if f.action >= 0], dtype=int)
-    counts = np.bincount(actions, minlength=len(action_names)) if actions.size else np.zeros(len(action_names))
+    counts = _action_counts(episodes, len(action_names))
     n_frames = max(int(counts.sum()), 1)
     n_slow = int(counts[costly])
     comps: dict[str, list[float]] = defaultdict(list)
@@ -71,11 +78,12 @@ def aggregate(policy: str, episodes: Sequence[EpisodeRecord], action_names: Sequ
         "score_std": float(np.std(seed_scores)) if len(seed_scores) > 1 else 0.0,
         "seeds": sorted(by_seed),
         "seed_scores": seed_scores,
-        "seed_query_rates": seed_query_rates,
+        "seed_query_rates": [r[action_names[costly]] for r in seed_ratios],
+        "seed_action_ratios": seed_ratios,
         "components": {k: _mean(v) for k, v in sorted(comps.items())},
         "query_rate": n_slow / n_frames,
         "avg_query_interval": (n_frames / n_slow) if n_slow else None,
-        "action_ratio": {name: float(counts[i]) / n_frames for i, name in enumerate(action_names)},
+        "action_ratio": _action_ratio(episodes, action_names),
         "latency_ms_per_frame": 1000.0 * _mean(f.frame_s for f in frames),
         "gate_ms_per_frame": 1000.0 * _mean(f.gate_s for f in frames),
         "slow_ms_per_call": 1000.0 * _mean(slow_times) if slow_times else 0.0,
@@ -169,16 +177,37 @@ def collapsed_action(row: Mapping[str, Any], share: float = COLLAPSE_SHARE) -> t
     return (name, float(value)) if value >= share else None
 
 
+def collapsed_seeds(row: Mapping[str, Any], share: float = COLLAPSE_SHARE) -> dict[int, tuple[str, float]]:
+    """Training seed -> ``(action, share of frames)`` for each seed of a row whose gate applies one action on at
+    least ``share`` of its frames (from ``seed_action_ratios``; empty for rows without them)."""
+    hits = {}
+    for seed, ratios in zip(row.get("seeds") or [], row.get("seed_action_ratios") or []):
+        hit = collapsed_action({"action_ratio": ratios}, share)
+        if hit is not None:
+            hits[int(seed)] = hit
+    return hits
+
+
 def flag_collapse(row: dict[str, Any], split: str = "") -> str | None:
-    """Record in ``row["collapsed"]`` the action a learned row collapsed to (None when it did not) and log a
-    warning naming it; returns that action."""
+    """Record in ``row["collapsed"]`` the action a learned row collapsed to (None when it did not) and in
+    ``row["collapsed_seeds"]`` the action of each training seed that did (a row can look fine pooled while one
+    seed never queries and another always does); log a warning naming each; returns ``row["collapsed"]``."""
+    where = f" on {split}" if split else ""
     hit = collapsed_action(row)
     row["collapsed"] = None if hit is None else hit[0]
+    seeds = collapsed_seeds(row)
+    row["collapsed_seeds"] = {str(seed): action for seed, (action, _) in seeds.items()}
     if hit is not None:
         log.warning("%s%s has collapsed to one action: %s on %.1f %% of frames, a fixed schedule rather than a "
-                    "gate (offline RL can do this, PPO especially)", row["policy"], f" on {split}" if split else "",
-                    hit[0], 100 * hit[1])
+                    "gate (offline RL can do this, PPO especially)", row["policy"], where, hit[0], 100 * hit[1])
+    elif seeds:
+        log.warning("%s%s: %s collapsed to one action (offline RL can do this, PPO especially); the row's mean "
+                    "averages fixed schedules with gates", row["policy"], where, _seed_collapse_text(seeds))
     return row["collapsed"]
+
+
+def _seed_collapse_text(seeds: Mapping[int, tuple[str, float]]) -> str:
+    return ", ".join(f"seed {s} {100 * v:.0f} % {a}" for s, (a, v) in sorted(seeds.items()))
 
 
 def best_row(rows: Sequence[Mapping[str, Any]]) -> Mapping[str, Any] | None:
@@ -199,8 +228,11 @@ def row_notes(results: Mapping[str, Any]) -> dict[str, str]:
         if r.get("privileged"):
             parts.append("privileged")
         hit = collapsed_action(r) if r.get("learned") else None
+        seeds = collapsed_seeds(r) if r.get("learned") and hit is None else {}
         if hit is not None:
             parts.append(f"COLLAPSED: {100 * hit[1]:.0f} % {hit[0]}")
+        elif seeds:
+            parts.append(f"COLLAPSED: {_seed_collapse_text(seeds)}")
         notes[r["policy"]] = ", ".join(parts)
     return notes
 
@@ -480,7 +512,7 @@ _LABEL_PRIORITY = {"learned": 0, "collapsed": 0, "privileged": 1, "fixed": 2, "o
 
 def _kind(row: Mapping[str, Any]) -> str:
     if row.get("learned"):
-        return "collapsed" if collapsed_action(row) is not None else "learned"
+        return "collapsed" if collapsed_action(row) is not None or collapsed_seeds(row) else "learned"
     if row.get("privileged"):
         return "privileged"
     return "fixed" if is_fixed_schedule(row["policy"]) else "other"

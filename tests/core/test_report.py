@@ -9,6 +9,7 @@ from asscg.core.records import EpisodeRecord, FrameRecord
 from asscg.core.report import (
     aggregate,
     collapsed_action,
+    collapsed_seeds,
     fixed_front_rows,
     flag_collapse,
     is_fixed_schedule,
@@ -93,6 +94,24 @@ def test_collapse_is_flagged_in_the_row_and_logged(caplog):
     assert "sft_ppo on test has collapsed to one action: QUERY on 100.0 % of frames" in caplog.text
     ok = _row("sft_grpo", 82.0, 0.42, learned=True)
     assert flag_collapse(ok) is None and ok["collapsed"] is None
+
+
+def test_a_collapsed_seed_is_flagged_though_the_pooled_row_looks_like_a_gate(caplog):
+    # QUERY = 0, CACHE = 1, DROP = 2: seed 0 gates, seed 1 never queries, seed 2 always does
+    eps = [_episode("a", 0, 80.0, [0, 1, 1, 0]), _episode("a", 1, 50.0, [0, 2, 2, 2]),
+           _episode("a", 2, 77.0, [0, 0, 0, 0])]
+    eps[1].frames[0].action = -1  # frame 0 forced: no decision, not counted
+    row = aggregate("sft_ppo", eps, ("QUERY", "CACHE", "DROP"), costly=0, learned=True)
+    assert collapsed_action(row) is None
+    assert collapsed_seeds(row) == {1: ("DROP", 1.0), 2: ("QUERY", 1.0)}
+    with caplog.at_level("WARNING", logger="asscg"):
+        assert flag_collapse(row, "test") is None
+    assert row["collapsed_seeds"] == {"1": "DROP", "2": "QUERY"}
+    assert "sft_ppo on test: seed 1 100 % DROP, seed 2 100 % QUERY collapsed to one action" in caplog.text
+    md = markdown_table({"benchmark": "b", "split": "test", "rows": [row], "meta": {}})
+    assert "COLLAPSED: seed 1 100 % DROP, seed 2 100 % QUERY" in md
+    healthy = aggregate("sft_grpo", eps[:1], ("QUERY", "CACHE", "DROP"), costly=0, learned=True)
+    assert collapsed_seeds(healthy) == {} and flag_collapse(healthy) is None and healthy["collapsed_seeds"] == {}
 
 
 def test_table_marks_best_privileged_and_collapse():
