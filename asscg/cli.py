@@ -149,7 +149,7 @@ def train_rl_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, bench
                  executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT, force: bool = FORCE_OPT,
                  overrides: Optional[list[str]] = OVERRIDES):
     """Rounds of behaviour rollouts + offline RL from the SFT gates, for each of ``train.algos`` (grpo, ppo)."""
-    from .core.pipeline import collect_schedules, train_rl_stage, train_sft_stage
+    from .core.pipeline import collect_schedules, train_rl_stages, train_sft_stage
 
     cfg = _pipeline_config(config, benchmark, executor, overrides, out=out)
     _setup(threads)
@@ -160,8 +160,8 @@ def train_rl_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, bench
             if not run.ckpt("sft", seed).with_suffix(".json").exists():
                 schedules = schedules or collect_schedules(run)
                 train_sft_stage(run, schedules, seed)
-            for a in cfg.train.algos:
-                typer.echo(f"{a} seed {seed}: {train_rl_stage(run, a, seed)}")
+        for (a, seed), final in train_rl_stages(run, cfg.train.algos, cfg.train.seeds).items():
+            typer.echo(f"{a} seed {seed}: {final}")
     finally:
         run.close()
 

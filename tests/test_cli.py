@@ -207,3 +207,17 @@ def test_cli_runs_from_any_directory_with_worker_processes(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     rows = json.loads((tmp_path / "out" / "results.json").read_text())["rows"]
     assert [r["policy"] for r in rows] == ["every_5"] and rows[0]["query_rate"] == pytest.approx(0.2)
+
+
+def test_rl_updates_of_several_seeds_in_workers_match_one_by_one_in_process(tmp_path):
+    # train-rl runs the round's updates of every (algo, seed) as jobs of one executor call; with the serial
+    # executor they run one by one in this process: the checkpoints must be the same bytes
+    args = [*TINY, "train.seeds=[0,1]", "train.algos=[grpo,ppo]", "train.rounds=2"]
+    for name in ("local", "serial"):
+        assert cli("train-rl", "--benchmark", "synthetic", "--out", str(tmp_path / name), f"executor={name}",
+                   *args) == 0
+    made = sorted(p.name for p in (tmp_path / "local" / "models").glob("sft_*_seed*.safetensors"))
+    assert len(made) == 2 * 2 * 3  # 2 algos x 2 seeds x (2 rounds + final)
+    for name in made:
+        local, serial = (tmp_path / d / "models" / name for d in ("local", "serial"))
+        assert local.read_bytes() == serial.read_bytes(), name

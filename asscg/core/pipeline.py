@@ -4,7 +4,9 @@
 1. ``collect_schedules``: every training scene under each fixed stride K and Never (the SFT label source).
 2. ``train_sft``: per scene the best schedule's actions are the labels; one gate per training seed.
 3. ``collect_behaviour`` + ``train_rl``: rounds of (roll the current gate out R times per scene with the
-   entropy-shaped behaviour policy; offline GRPO or PPO on the logs, KL to the SFT reference).
+   entropy-shaped behaviour policy; offline GRPO or PPO on the logs, KL to the SFT reference). All seeds and
+   algorithms go round by round together, and a round's updates run side by side in the executor's workers
+   (``train_rl_stages``; the workers read the behaviour logs from the run directory, so Ray workers must see it).
 4. ``evaluate``: every policy row on the test split into ``results.json``.
 
 Every stage writes into the run directory and is resumable: logs skip episodes already written, trained
@@ -247,8 +249,10 @@ def _episode_ids(task) -> list[str]:
     return [f"{task.scenario.scene_id}/{task.policy.name}/{task.rollout}"]
 
 
-def _collect(run: Run, log_dir: Path, tasks: list, desc: str) -> list[EpisodeArrays]:
-    """Run tasks that keep features and log their arrays; skips episodes already in the log (resume)."""
+def _collect(run: Run, log_dir: Path, tasks: list, desc: str,
+             load: bool = True) -> list[EpisodeArrays] | list[str]:
+    """Run tasks that keep features and log their arrays; skips episodes already in the log (resume). Returns the
+    tasks' logged episodes, or with ``load=False`` their ids."""
     done = completed_episode_ids(log_dir) if log_dir.exists() else set()
     todo = [t for t in tasks if not set(_episode_ids(t)) <= done]
     n_failed = 0
@@ -271,6 +275,9 @@ def _collect(run: Run, log_dir: Path, tasks: list, desc: str) -> list[EpisodeArr
     if n_failed:
         log.warning("%s: %d episodes failed", desc, n_failed)
     wanted = {eid for t in tasks for eid in _episode_ids(t)}
+    if not load:
+        logged = completed_episode_ids(log_dir)
+        return [eid for t in tasks for eid in _episode_ids(t) if eid in logged]
     return [e for e in read_episodes(log_dir) if e.episode_id in wanted]
 
 
@@ -315,8 +322,9 @@ def train_sft_stage(run: Run, schedules: list[EpisodeArrays], seed: int) -> Path
 
 
 def collect_behaviour(run: Run, stem: Path, tag: str, seed: int, round_idx: int,
-                      scenes: Sequence[Scenario] | None = None) -> list[EpisodeArrays]:
-    """R behaviour rollouts of the gate ``stem`` on every training scene (or on ``scenes``, e.g. one fold)."""
+                      scenes: Sequence[Scenario] | None = None, load: bool = True) -> list[EpisodeArrays] | list[str]:
+    """R behaviour rollouts of the gate ``stem`` on every training scene (or on ``scenes``, e.g. one fold); returns
+    the episodes, or with ``load=False`` only their ids (the trainer reads them from the log)."""
     c = run.cfg.collect
     spec = PolicySpec("learned", tag, checkpoint=str(stem), sample=True,
                       behaviour=dataclasses.asdict(run.cfg.behaviour), allowed_actions=run.cfg.train.allowed_actions)
@@ -326,39 +334,101 @@ def collect_behaviour(run: Run, stem: Path, tag: str, seed: int, round_idx: int,
     tasks = [GroupTask(run.ref, spec, s,
                        tuple(seed * 1_000_003 + round_idx * 10_007 + r for r in range(c.rollouts)),
                        tuple(range(c.rollouts)), runtime_changes(run.cfg.runtime), True, 11) for s in scenes]
-    return _collect(run, run.out / "logs" / f"{tag}_seed{seed}_round{round_idx}", tasks, f"{tag} round {round_idx}")
+    return _collect(run, run.out / "logs" / f"{tag}_seed{seed}_round{round_idx}", tasks, f"{tag} round {round_idx}",
+                    load=load)
+
+
+@dataclass(frozen=True)
+class RLRoundJob:
+    """One round of offline RL for one (algorithm, seed): a picklable job, so the rounds of several seeds and
+    algorithms train side by side in the executor's workers (each reads its own behaviour log from disk).
+
+    Attributes:
+        start: checkpoint stem the round starts from (the SFT gate, or the previous round's).
+        reference: the frozen SFT gate of the KL term.
+        log_dir: the round's behaviour log.
+        episode_ids: the log's episodes this round trains on.
+        out: checkpoint stem the round writes.
+        rl: the round's RL config (algorithm and seed filled in).
+        meta: extra checkpoint metadata (row, seed, round).
+    """
+
+    start: str
+    reference: str
+    log_dir: str
+    episode_ids: tuple[str, ...]
+    out: str
+    rl: RLConfig
+    cost_action: int
+    space: Any
+    meta: dict
+    progress: bool = False
+
+
+def train_rl_round(job: RLRoundJob) -> str:
+    """Run one ``RLRoundJob`` (in a worker or in-process); returns the written checkpoint stem."""
+    wanted = set(job.episode_ids)
+    episodes = [e for e in read_episodes(Path(job.log_dir)) if e.episode_id in wanted]
+    reference, _ = load_gate(job.reference)
+    model, _ = load_gate(job.start)
+    model.train()
+    stats = train_rl(model, reference, episodes, job.rl, cost_action=job.cost_action, progress=job.progress)
+    save_gate(job.out, model, job.space, {**job.meta, "rl": to_dict(job.rl), "train_stats": stats.last})
+    return job.out
+
+
+def train_rl_stages(run: Run, algos: Sequence[str], seeds: Sequence[int]) -> dict[tuple[str, int], Path]:
+    """Stage 3 for every (algorithm, seed): rounds of behaviour collection and offline RL from each seed's SFT
+    gate; returns the final checkpoint per pair.
+
+    The pairs advance in lockstep, round by round: each pair's behaviour rollouts run through the executor (in
+    parallel over scenes), then every pair's update of that round runs as one job of a single executor call, so
+    the updates of different seeds and algorithms use all workers (one by one, an update leaves all but one core
+    idle). Each update is seeded by its own config; the order in which they run does not change any result."""
+    pending: list[tuple[str, int]] = []
+    finals: dict[tuple[str, int], Path] = {}
+    for algo in algos:
+        for seed in seeds:
+            row = f"sft_{algo}"
+            final = run.ckpt(row, seed)
+            rounds = [p for r in range(max(run.cfg.train.rounds, _last_round(run, row, seed) + 1))
+                      for p in _checkpoint_files(run.ckpt(f"{row}_round{r}", seed))
+                      + [run.out / "logs" / f"{row}_seed{seed}_round{r}"]]
+            run.stages.claim(final.name, RL_KEYS, _checkpoint_files(final) + rounds)
+            finals[(algo, seed)] = final
+            if not final.with_suffix(".json").exists():
+                check_gate(run, run.ckpt("sft", seed))
+                pending.append((algo, seed))
+    for r in range(run.cfg.train.rounds):
+        jobs = []
+        for algo, seed in pending:
+            row = f"sft_{algo}"
+            stem = run.ckpt(f"{row}_round{r}", seed)
+            if stem.with_suffix(".json").exists():
+                continue
+            start = run.ckpt(f"{row}_round{r - 1}", seed) if r else run.ckpt("sft", seed)
+            ids = collect_behaviour(run, start, row, seed, r, load=False)
+            jobs.append(RLRoundJob(str(start), str(run.ckpt("sft", seed)),
+                                   str(run.out / "logs" / f"{row}_seed{seed}_round{r}"), tuple(ids), str(stem),
+                                   dataclasses.replace(run.cfg.rl, algo=algo, seed=seed * 100 + r),
+                                   run.space.costly, run.space, {"row": row, "seed": seed, "round": r}))
+        if jobs:
+            if len(jobs) == 1:  # nothing to run beside it: in-process, with its progress bar
+                train_rl_round(dataclasses.replace(jobs[0], progress=True))
+            else:
+                run.executor.map(train_rl_round, jobs, desc=f"rl round {r} ({len(jobs)} updates)")
+    for algo, seed in pending:
+        row = f"sft_{algo}"
+        model, meta = load_gate(run.ckpt(f"{row}_round{run.cfg.train.rounds - 1}", seed))
+        save_gate(finals[(algo, seed)], model, run.space,
+                  {**{k: meta[k] for k in ("train_stats", "rl") if k in meta}, "row": row, "seed": seed,
+                   "rounds": run.cfg.train.rounds})
+    return finals
 
 
 def train_rl_stage(run: Run, algo: str, seed: int) -> Path:
-    """Stage 3: rounds of behaviour collection and offline RL from the SFT gate; returns the final checkpoint."""
-    row = f"sft_{algo}"
-    final = run.ckpt(row, seed)
-    rounds = [p for r in range(max(run.cfg.train.rounds, _last_round(run, row, seed) + 1))
-              for p in _checkpoint_files(run.ckpt(f"{row}_round{r}", seed))
-              + [run.out / "logs" / f"{row}_seed{seed}_round{r}"]]
-    run.stages.claim(final.name, RL_KEYS, _checkpoint_files(final) + rounds)
-    if final.with_suffix(".json").exists():
-        return final
-    sft_stem = run.ckpt("sft", seed)
-    check_gate(run, sft_stem)
-    reference, _ = load_gate(sft_stem)
-    current = sft_stem
-    cost_action = run.space.costly
-    for r in range(run.cfg.train.rounds):
-        stem = run.ckpt(f"{row}_round{r}", seed)
-        if not stem.with_suffix(".json").exists():
-            episodes = collect_behaviour(run, current, row, seed, r)
-            model, _ = load_gate(current)
-            model.train()
-            cfg = dataclasses.replace(run.cfg.rl, algo=algo, seed=seed * 100 + r)
-            stats = train_rl(model, reference, episodes, cfg, cost_action=cost_action, progress=True)
-            save_gate(stem, model, run.space, {"row": row, "seed": seed, "round": r, "rl": to_dict(cfg),
-                                               "train_stats": stats.last})
-        current = stem
-    model, meta = load_gate(current)
-    save_gate(final, model, run.space, {**{k: meta[k] for k in ("train_stats", "rl") if k in meta}, "row": row,
-                                        "seed": seed, "rounds": run.cfg.train.rounds})
-    return final
+    """Stage 3 for one (algorithm, seed); see ``train_rl_stages``."""
+    return train_rl_stages(run, [algo], [seed])[(algo, seed)]
 
 
 def _checkpoint_files(stem: Path) -> list[Path]:
@@ -376,8 +446,7 @@ def train_all(run: Run) -> None:
     schedules = collect_schedules(run)
     for seed in run.cfg.train.seeds:
         train_sft_stage(run, schedules, seed)
-        for algo in run.cfg.train.algos:
-            train_rl_stage(run, algo, seed)
+    train_rl_stages(run, run.cfg.train.algos, run.cfg.train.seeds)
 
 
 def _policy_spec(run: Run, name: str, ratio: Sequence[float] | None) -> PolicySpec:
