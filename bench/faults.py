@@ -17,7 +17,7 @@
 4. **The disk fills up** during a collection (a 2 MiB tmpfs, root only; skipped otherwise): the error, whether the
    shards already written verify and match, and whether the rerun after freeing space completes the log exactly.
 
-    .venv/bin/python bench/faults.py                       # the set (14 nuplan scenes); ~30 min on 2 cores
+    .venv/bin/python bench/faults.py                       # the set (14 nuplan scenes); 9.2 min on 2 cores
     .venv/bin/python bench/faults.py --types 6 --workers 2 # fewer scenes (the table and JSON say so)
 
 Writes ``bench/results/faults.json`` (``--out``) and prints the tables.
