@@ -11,7 +11,7 @@ TINY = [
     "benchmark.options={n_train: 4, n_val: 2, n_test: 4, n_frames: 20, slow_work: 2}",
     "gate.d_model=16", "gate.n_layers=1", "gate.pool_hidden=16", "gate.dt_max=20",
     "sft.epochs=2", "sft.batch_size=4", "rl.epochs=1", "rl.batch_episodes=4",
-    "collect.rollouts=2", "collect.strides=[1,5]", "train.rounds=1", "eval.random_seeds=1",
+    "collect.rollouts=2", "collect.strides=[1,5]", "train.rounds=1", "train.seeds=[0]", "eval.random_seeds=1",
 ]
 
 
