@@ -25,6 +25,7 @@ from typing import Any, Sequence
 
 import torch
 
+from .actions import ActionSpace
 from .config import save_resolved, to_dict
 from .data import RolloutWriter, completed_episode_ids, read_episodes
 from .executor import Executor, WorkerError, make_executor
@@ -350,7 +351,10 @@ class RLRoundJob:
         episode_ids: the log's episodes this round trains on.
         out: checkpoint stem the round writes.
         rl: the round's RL config (algorithm and seed filled in).
+        cost_action: the action space's costly action id (charged ``rl.lambda_call``).
+        space: the run's action space, recorded in the checkpoint.
         meta: extra checkpoint metadata (row, seed, round).
+        progress: show the update's progress bar (only when it runs alone, in-process).
     """
 
     start: str
@@ -360,7 +364,7 @@ class RLRoundJob:
     out: str
     rl: RLConfig
     cost_action: int
-    space: Any
+    space: ActionSpace
     meta: dict
     progress: bool = False
 
