@@ -430,11 +430,6 @@ def train_rl_stages(run: Run, algos: Sequence[str], seeds: Sequence[int]) -> dic
     return finals
 
 
-def train_rl_stage(run: Run, algo: str, seed: int) -> Path:
-    """Stage 3 for one (algorithm, seed); see ``train_rl_stages``."""
-    return train_rl_stages(run, [algo], [seed])[(algo, seed)]
-
-
 def _checkpoint_files(stem: Path) -> list[Path]:
     return [stem.with_suffix(".json"), stem.with_suffix(".safetensors")]
 

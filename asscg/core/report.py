@@ -40,8 +40,7 @@ def _action_counts(episodes: Sequence[EpisodeRecord], n_actions: int) -> np.ndar
     return np.bincount(actions, minlength=n_actions) if actions.size else np.zeros(n_actions, dtype=int)
 
 
-def _action_ratio(episodes: Sequence[EpisodeRecord], action_names: Sequence[str]) -> dict[str, float]:
-    counts = _action_counts(episodes, len(action_names))
+def _ratio(counts: np.ndarray, action_names: Sequence[str]) -> dict[str, float]:
     n = max(int(counts.sum()), 1)
     return {name: float(counts[i]) / n for i, name in enumerate(action_names)}
 
@@ -59,7 +58,7 @@ def aggregate(policy: str, episodes: Sequence[EpisodeRecord], action_names: Sequ
     seed_scores = [_mean(e.score for e in eps) for _, eps in sorted(by_seed.items())]
     # per seed as well as pooled: a mean with a large std says little until one sees which seed fell, and one
     # seed that collapsed to always-Query and one that never queries pool into a plausible-looking ratio
-    seed_ratios = [_action_ratio(eps, action_names) for _, eps in sorted(by_seed.items())]
+    seed_ratios = [_ratio(_action_counts(eps, len(action_names)), action_names) for _, eps in sorted(by_seed.items())]
     frames = [f for ep in episodes for f in ep.frames]
     counts = _action_counts(episodes, len(action_names))
     n_frames = max(int(counts.sum()), 1)
@@ -83,7 +82,7 @@ def aggregate(policy: str, episodes: Sequence[EpisodeRecord], action_names: Sequ
         "components": {k: _mean(v) for k, v in sorted(comps.items())},
         "query_rate": n_slow / n_frames,
         "avg_query_interval": (n_frames / n_slow) if n_slow else None,
-        "action_ratio": _action_ratio(episodes, action_names),
+        "action_ratio": _ratio(counts, action_names),
         "latency_ms_per_frame": 1000.0 * _mean(f.frame_s for f in frames),
         "gate_ms_per_frame": 1000.0 * _mean(f.gate_s for f in frames),
         "slow_ms_per_call": 1000.0 * _mean(slow_times) if slow_times else 0.0,
