@@ -1,6 +1,6 @@
-# Quick end-to-end demo on the synthetic benchmark: every stage, every row, three training seeds, a few minutes on
-# 2 CPU cores.
-# The acceptance figures use configs/synthetic/full.yaml (more scenes, rounds and three training seeds).
+# Quick end-to-end demo on the synthetic benchmark: every stage, every row, three training seeds; 8 min 46 s on an
+# otherwise idle 2-core machine (bench/results/synthetic_quick_tuning.json, chosen.test_read_once).
+# The acceptance figures use configs/synthetic/full.yaml (more scenes, rollouts and rounds).
 # Settings chosen on the val split (24 scenes; bench/results/synthetic_quick_tuning.json), test read once.
 # slow_work 100 instead of 300: the slow planner deliberates a third as long (about 1.5 instead of 4.5 ms per call);
 # it is pure compute, so every score and query rate is the same, only the ms columns are smaller (and the demo
