@@ -42,7 +42,7 @@ def test_schema_constrained_decoding_keeps_the_answer_in_the_grammar():
 
     obs = build_observation(run_frames("stopping_with_lead", 1, "idm", frames=3))
     lm = LocalCausalLM(DRIVING_LM_DIR)
-    msgs = [{"role": "user", "content": render_prompt(obs, ("route", "right"))}]
+    msgs = [{"role": "user", "content": render_prompt(obs, {"route": 0.0, "right": -4.0})}]
     for targets in (("route", "right"), ("right",)):
         gen = lm.generate(msgs, 64, schema=answer_schema(targets))
         assert parse_answer(gen.text, targets).lane in targets and gen.finish_reason == "stop"

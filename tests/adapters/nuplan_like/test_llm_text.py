@@ -25,21 +25,30 @@ def scene():
 
 def test_prompt_is_deterministic_compact_and_names_what_matters(scene):
     obs, planner, _ = scene
-    targets = planner.lane_targets(obs)
+    targets = planner.lane_target_offsets(obs)
+    assert tuple(targets) == planner.lane_targets(obs)
     text = render_prompt(obs, targets)
     assert text == render_prompt(obs, targets)  # a pure function of the observation
     lines = text.splitlines()
-    assert lines[0].startswith(f"frame {obs.frame} ") and obs.scenario_type in lines[0]
+    assert lines[0] == f"frame {obs.frame} t={obs.time_s:.1f}s"  # the scene, not the benchmark's label of it
+    assert obs.scenario_type not in text
     assert lines[1].startswith(f"ego v={obs.ego.speed:.1f} ")
-    assert lines[2] == "targets " + " ".join(targets) and targets[0] == "route"
-    assert [ln.split()[0] for ln in lines[3:7]] == ["route", "lights", "crosswalks", "agents"]
-    n = int(lines[6].split()[1])
-    assert len(lines) == 7 + n and 0 < n <= 8
-    assert any(ln.startswith("ped ") for ln in lines[7:])  # the crossing pedestrians are in it
+    assert lines[2].split()[1] == "route=+0" and [t.split("=")[0] for t in lines[2].split()[1:]] == list(targets)
+    k = len(targets)
+    heads = [ln.split()[0] for ln in lines[3:7 + k]]
+    assert heads == ["route", "lights", "crosswalks"] + ["lane"] * k + ["agents"]
+    # one line per target: its nearest vehicle ahead and behind (or none), as the planner's search sees the lanes
+    for name, ln in zip(targets, lines[6:6 + k]):
+        assert ln.startswith(f"lane {name} lead ") and " rear " in ln
+    n = int(lines[6 + k].split()[1])
+    assert len(lines) == 7 + k + n and 0 < n <= 8
+    assert any(ln.startswith("ped ") for ln in lines[7 + k:])  # the crossing pedestrians are in it
     assert "crosswalks s=" in text
     assert len(text) < 800
     msgs = messages(obs, targets)
     assert msgs[0] == {"role": "system", "content": SYSTEM_PROMPT} and msgs[1]["content"] == text
+    with pytest.raises(TypeError, match="targets must map each lane target to its offset"):
+        render_prompt(obs, tuple(targets))
 
 
 def test_grammar_round_trip_and_clear_errors():
@@ -116,7 +125,8 @@ def test_language_planner_plans_what_the_answer_says_and_raises_outside_the_gram
     dec = lp.plan(obs)
     assert dec.lane == "route" and dec.speed_factor == pytest.approx(0.4) and json.loads(dec.intent)["lane"] == "route"
     targets = lp.rollout.lane_targets(obs)
-    assert lp.last.prompt == render_prompt(obs, targets) and lp.last.answer.speed_factor == 0.4
+    assert lp.last.prompt == render_prompt(obs, lp.rollout.lane_target_offsets(obs))
+    assert lp.last.answer.speed_factor == 0.4
     # the backend is asked with the answer schema, its lane restricted to the targets the prompt offers
     schema = lp.backend.seen[0][1]
     assert schema["properties"]["lane"]["enum"] == list(targets) and schema["required"] == ANSWER_SCHEMA["required"]
@@ -139,6 +149,19 @@ def test_slow_planner_spec_is_validated_and_builds_the_planners(tmp_path):
         make_slow_planner({"kind": "language", "backend": {"kind": "openai", "base_url": "localhost:1"}}, 2)
 
 
+def test_a_driving_lm_of_another_prompt_version_is_refused(tmp_path):
+    from asscg.adapters.nuplan_like.llm.planner import check_prompt_version
+    from asscg.adapters.nuplan_like.llm.prompt import PROMPT_VERSION
+
+    (tmp_path / "asscg_driving_lm.json").write_text(json.dumps({"prompt_version": PROMPT_VERSION - 1}))
+    with pytest.raises(ValueError, match=rf"asscg_driving_lm.json: prompt_version {PROMPT_VERSION - 1}, but the "
+                                         rf"prompt is version {PROMPT_VERSION}; distil the driving LM again"):
+        check_prompt_version(tmp_path)
+    (tmp_path / "asscg_driving_lm.json").write_text(json.dumps({"prompt_version": PROMPT_VERSION}))
+    check_prompt_version(tmp_path)
+    check_prompt_version(tmp_path / "elsewhere")  # a model that is not a driving LM is not checked
+
+
 def test_schema_pattern_matches_exactly_the_canonical_answers():
     import re
 
@@ -154,3 +177,25 @@ def test_schema_pattern_matches_exactly_the_canonical_answers():
         schema_pattern({"type": "object", "properties": {"a": {"type": "array"}}, "required": ["a"]})
     with pytest.raises(ValueError, match="non-empty subset"):
         answer_schema(("ditch",))
+
+
+def test_distillation_pairs_of_a_scene_are_written_once_and_match_the_planner(tmp_path):
+    """One scene's labelling episode writes its (prompt, answer) pairs atomically; a second call (a resumed
+    collection) reads the file instead of driving again."""
+    from asscg.adapters.nuplan_like.llm.distill import PairJob, collect_scene_pairs
+    from asscg.adapters.nuplan_like.manifests import seeds_split
+
+    scene = seeds_split(1, types=("stopping_with_lead",))[0]
+    job = PairJob(scene, stride=60, budget=1, driver="idm", path=str(tmp_path / "pairs" / "s.jsonl"))
+    assert collect_scene_pairs(job) == job.path
+    pairs = [json.loads(line) for line in (tmp_path / "pairs" / "s.jsonl").read_text().splitlines()]
+    assert [p["frame"] for p in pairs] == [0, 60, 120]
+    for p in pairs:
+        line = next(ln for ln in p["prompt"].splitlines() if ln.startswith("targets "))
+        targets = tuple(tok.split("=")[0] for tok in line.split()[1:])
+        assert parse_answer(p["answer"], targets).lane in targets
+        assert p["prompt"].startswith(f"frame {p['frame']} ") and "stopping_with_lead" not in p["prompt"]
+    before = (tmp_path / "pairs" / "s.jsonl").stat().st_mtime_ns
+    collect_scene_pairs(job)
+    assert (tmp_path / "pairs" / "s.jsonl").stat().st_mtime_ns == before
+    assert list((tmp_path / "pairs").iterdir()) == [tmp_path / "pairs" / "s.jsonl"]  # no temporary left behind

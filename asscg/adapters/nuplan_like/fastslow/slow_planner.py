@@ -72,18 +72,21 @@ class DeliberativePlanner:
         noise_per_m: position noise std per metre of range [m/m]; velocity noise is half of it [(m/s)/m].
         long_vehicle_m: vehicles longer than this [m] occlude what is behind them.
         range_m: perception range [m] (the observation itself stops at 80 m).
+        noise_seed: which sensor-noise draw (0: the one every label and checkpoint was made with; another value
+            gives an independent draw of the same distribution, e.g. to measure how much the noise decides).
     """
 
     name = "deliberative"
 
     def __init__(self, budget: int = 3, noise_per_m: float = 0.02, long_vehicle_m: float = 7.5,
-                 range_m: float = 80.0, config: IDMConfig | None = None):
+                 range_m: float = 80.0, config: IDMConfig | None = None, noise_seed: int = 0):
         if budget < 0:
             raise ValueError(f"slow planner budget must be >= 0, got {budget}")
         self.budget = int(budget)
         self.noise_per_m = float(noise_per_m)
         self.long_vehicle_m = float(long_vehicle_m)
         self.range_m = float(range_m)
+        self.noise_seed = int(noise_seed)
         self._pdm = ExpertPlanner(config)  # its corridor occupancy and PDM-style scoring, reused as is
 
     # -- perception --------------------------------------------------------------------------------------------
@@ -115,7 +118,8 @@ class DeliberativePlanner:
             occluded |= (rel_b > lo) & (rel_b < hi) & (dist > near_corner + 0.5 * ag.length[i])
         occluded[long_idx] = False
         keep &= ~occluded
-        rng = np.random.default_rng(zlib.crc32(f"{obs.scene_id}:{obs.frame}".encode()))
+        salt = f":{self.noise_seed}" if self.noise_seed else ""  # seed 0 keeps the original draws
+        rng = np.random.default_rng(zlib.crc32(f"{obs.scene_id}:{obs.frame}{salt}".encode()))
         noise_xy = rng.standard_normal((ag.n, 2)) * (self.noise_per_m * dist)[:, None]
         noise_v = rng.standard_normal((ag.n, 2)) * (0.5 * self.noise_per_m * dist)[:, None]
         idx = np.flatnonzero(keep)
@@ -323,6 +327,10 @@ class DeliberativePlanner:
     def lane_targets(self, obs: Observation) -> tuple[str, ...]:
         """The lane targets (names from :data:`LANES`) the search considers at this frame, ``route`` first."""
         return tuple(name for name, _ in self._lane_targets(obs))
+
+    def lane_target_offsets(self, obs: Observation) -> dict[str, float]:
+        """:meth:`lane_targets` with each target's lateral offset from the route centreline [m] (left +)."""
+        return dict(self._lane_targets(obs))
 
     def rollout(self, obs: Observation, lane: str, speed_factor: float, yields: bool, stop: bool = False
                 ) -> SlowDecision:

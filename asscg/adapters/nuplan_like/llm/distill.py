@@ -37,7 +37,9 @@ from pathlib import Path
 
 import numpy as np
 
+from asscg.core.executor import Executor, SerialExecutor, make_executor
 from asscg.core.io import atomic_write_text
+from asscg.core.protocols import Scenario
 from asscg.core.policies import make_policy
 from asscg.core.stepper import EpisodeStepper, run_stepper
 
@@ -51,11 +53,9 @@ from ..planners.base import PlannerAdapter
 from .driving_lm import DrivingLMConfig, build_model, config_dict, save_driving_lm, train_tokenizer
 from .grammar import AnswerError, answer_of_decision, answer_schema, format_answer, parse_answer
 from .planner import DRIVING_LM_DIR
-from .prompt import render_prompt
+from .prompt import PROMPT_VERSION, render_prompt
 
 log = logging.getLogger("asscg")
-PROMPT_VERSION = 1
-"""Bump when ``prompt`` or ``grammar`` change what they write: it keys the cached pairs."""
 
 
 @dataclass(frozen=True)
@@ -70,6 +70,8 @@ class DistillConfig:
         epochs, batch_size, lr, weight_decay, warmup_frac: optimisation.
         model: the decoder's size; seed: torch seed; out: checkpoint directory; threads: torch threads.
         max_val_frames: evaluate on at most this many val frames (evenly spread); None: all.
+        executor / workers: where the labelling episodes run ("serial", "local" process pool, "ray"; the pairs
+        are the same for every executor).
     """
 
     train_per_type: int = 2
@@ -88,6 +90,8 @@ class DistillConfig:
     out: str = str(DRIVING_LM_DIR)
     threads: int = 1
     max_val_frames: int | None = None
+    executor: str = "serial"
+    workers: int = 1
 
     def __post_init__(self):
         if self.stride < 1 or self.val_stride < 1:
@@ -122,36 +126,62 @@ class _PairLabeller:
             dec = self.slow.plan(obs)
             ans = answer_of_decision(dec)
             self.pairs.append({"scene_id": obs.scene_id, "scenario_type": obs.scenario_type, "frame": int(obs.frame),
-                               "prompt": render_prompt(obs, self.slow.lane_targets(obs)),
+                               "prompt": render_prompt(obs, self.slow.lane_target_offsets(obs)),
                                "answer": format_answer(ans), "speed_factor": float(dec.speed_factor)})
         return self.base.act(inp)
 
 
-def collect_pairs(split: str, per_type: int, stride: int, budget: int, driver: str = "idm") -> list[dict]:
-    """The (prompt, answer) pairs of the first ``per_type`` scenes of each type of ``split`` (cached)."""
-    key = {"split": split, "per_type": per_type, "stride": stride, "budget": budget, "driver": driver,
-           "prompt": PROMPT_VERSION}
-    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
-    path = cache_root() / "nuplan_like" / "llm_data" / f"{split}_{digest}.jsonl"
-    if path.is_file():
-        return [json.loads(line) for line in path.read_text().splitlines() if line]
-    scenes = split_scenes(split, per_type)
-    bench = NuplanLikeBenchmark()
-    slow = DeliberativePlanner(budget=budget)
-    pairs: list[dict] = []
-    t0 = time.time()
-    for sc in scenes:
-        planner = make_planner(driver)
+@dataclass(frozen=True)
+class PairJob:
+    """One scene's episode to label (a picklable executor item): ``path`` is its JSON-lines file, written
+    atomically, so a collection killed part-way resumes at the scenes still missing."""
+
+    scenario: Scenario
+    stride: int
+    budget: int
+    driver: str
+    path: str
+
+
+def collect_scene_pairs(job: PairJob) -> str:
+    """Drive ``job.scenario`` with the reference planner and write its (prompt, answer) pairs, unless written."""
+    path = Path(job.path)
+    if not path.is_file():
+        bench = NuplanLikeBenchmark()
+        planner = make_planner(job.driver)
         adapter = PlannerAdapter(planner, privileged_source=bench.privileged_state if planner.privileged else None)
-        stepper = EpisodeStepper(bench, adapter, sc, policy_name="never").start()
-        labeller = _PairLabeller(stepper, slow, stride)
+        stepper = EpisodeStepper(bench, adapter, job.scenario, policy_name="never").start()
+        labeller = _PairLabeller(stepper, DeliberativePlanner(budget=job.budget), job.stride)
         run_stepper(stepper, labeller)
         if stepper.failure:
-            raise RuntimeError(f"distill: the episode of {sc.scene_id} failed: {stepper.failure}")
-        pairs += labeller.pairs
-        log.info("distill: %s: %d pairs (%.0f s so far)", sc.scene_id, len(labeller.pairs), time.time() - t0)
-    atomic_write_text(path, "".join(json.dumps(p, sort_keys=True) + "\n" for p in pairs))
-    return pairs
+            raise RuntimeError(f"distill: the episode of {job.scenario.scene_id} failed: {stepper.failure}")
+        atomic_write_text(path, "".join(json.dumps(p, sort_keys=True) + "\n" for p in labeller.pairs))
+    return job.path
+
+
+def pairs_dir(split: str, stride: int, budget: int, driver: str = "idm") -> Path:
+    """The folder of one split's cached pairs, keyed by everything that changes them (one file per scene)."""
+    key = {"split": split, "stride": stride, "budget": budget, "driver": driver, "prompt": PROMPT_VERSION}
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
+    return cache_root() / "nuplan_like" / "llm_data" / f"{split}_{digest}"
+
+
+def collect_pairs(split: str, per_type: int, stride: int, budget: int, driver: str = "idm",
+                  executor: Executor | None = None) -> list[dict]:
+    """The (prompt, answer) pairs of the first ``per_type`` scenes of each type of ``split``, in scene order.
+
+    Each scene's pairs are cached in their own file (``pairs_dir``), so a larger ``per_type`` reuses the scenes a
+    smaller one labelled, and an interrupted collection resumes; missing scenes run through ``executor`` (default:
+    in this process)."""
+    folder = pairs_dir(split, stride, budget, driver)
+    jobs = [PairJob(sc, stride, budget, driver, str(folder / (sc.scene_id.replace("/", "__") + ".jsonl")))
+            for sc in split_scenes(split, per_type)]
+    todo = [j for j in jobs if not Path(j.path).is_file()]
+    if todo:
+        t0 = time.time()
+        (executor or SerialExecutor()).map(collect_scene_pairs, todo, desc=f"distill {split} pairs")
+        log.info("distill: %s: %d scenes labelled in %.0f s (%s)", split, len(todo), time.time() - t0, folder)
+    return [json.loads(line) for j in jobs for line in Path(j.path).read_text().splitlines() if line]
 
 
 # -- training ---------------------------------------------------------------------------------------------------
@@ -229,7 +259,7 @@ def train_lm(cfg: DistillConfig, train_pairs: list[dict]):
 def _targets_of(prompt: str) -> tuple[str, ...]:
     for line in prompt.splitlines():
         if line.startswith("targets "):
-            return tuple(line.split()[1:])
+            return tuple(tok.split("=")[0] for tok in line.split()[1:])
     raise ValueError("prompt has no 'targets' line")
 
 
@@ -271,11 +301,21 @@ def majority_agreement(train_pairs: list[dict], val_pairs: list[dict]) -> float:
     return sum(k == top for k in val) / max(len(val), 1)
 
 
-def _spread(pairs: list[dict], n: int | None) -> list[dict]:
+def spread_frames(pairs: list[dict], n: int | None) -> list[dict]:
+    """At most ``n`` of ``pairs``, evenly spread over the list (so over scenes and frames); None: all."""
     if n is None or len(pairs) <= n:
         return pairs
     idx = np.unique(np.linspace(0, len(pairs) - 1, n).round().astype(int))
     return [pairs[i] for i in idx]
+
+
+def _pairs(cfg: DistillConfig) -> tuple[list[dict], list[dict]]:
+    executor = make_executor(cfg.executor, cfg.workers)
+    try:
+        return (collect_pairs("train", cfg.train_per_type, cfg.stride, cfg.budget, cfg.driver, executor),
+                collect_pairs("val", cfg.val_per_type, cfg.val_stride, cfg.budget, cfg.driver, executor))
+    finally:
+        executor.close()
 
 
 def distill(cfg: DistillConfig) -> dict:
@@ -284,8 +324,7 @@ def distill(cfg: DistillConfig) -> dict:
 
     offline()
     t0 = time.time()
-    train_pairs = collect_pairs("train", cfg.train_per_type, cfg.stride, cfg.budget, cfg.driver)
-    val_pairs = collect_pairs("val", cfg.val_per_type, cfg.val_stride, cfg.budget, cfg.driver)
+    train_pairs, val_pairs = _pairs(cfg)
     t_data = time.time() - t0
     model, tokenizer, losses = train_lm(cfg, train_pairs)
     t_train = time.time() - t0 - t_data
@@ -294,7 +333,7 @@ def distill(cfg: DistillConfig) -> dict:
             "data_s": t_data, "train_s": t_train}
     out = save_driving_lm(cfg.out, model, tokenizer, meta)
     lm = LocalCausalLM(out, threads=cfg.threads)
-    val = _spread(val_pairs, cfg.max_val_frames)
+    val = spread_frames(val_pairs, cfg.max_val_frames)
     meta["figures"] = figures_of(lm, train_pairs, val)
     save_driving_lm(cfg.out, lm.model, lm.tokenizer, meta)
     return meta
@@ -303,7 +342,7 @@ def distill(cfg: DistillConfig) -> dict:
 def figures_of(lm, train_pairs: list[dict], val: list[dict]) -> dict:
     """Free and schema-constrained figures on ``val``, free ones on 40 training frames, the majority floor."""
     return {"val": evaluate(lm, val), "val_constrained": evaluate(lm, val, constrained=True),
-            "train_sample": evaluate(lm, _spread(train_pairs, 40)),
+            "train_sample": evaluate(lm, spread_frames(train_pairs, 40)),
             "majority_agreement_val": majority_agreement(train_pairs, val)}
 
 
@@ -313,8 +352,8 @@ def reevaluate(cfg: DistillConfig) -> dict:
 
     lm = LocalCausalLM(cfg.out, threads=cfg.threads)
     meta = json.loads((Path(cfg.out) / "asscg_driving_lm.json").read_text())
-    train_pairs = collect_pairs("train", cfg.train_per_type, cfg.stride, cfg.budget, cfg.driver)
-    val = _spread(collect_pairs("val", cfg.val_per_type, cfg.val_stride, cfg.budget, cfg.driver), cfg.max_val_frames)
+    train_pairs, val_pairs = _pairs(cfg)
+    val = spread_frames(val_pairs, cfg.max_val_frames)
     meta["figures"] = figures_of(lm, train_pairs, val)
     save_driving_lm(cfg.out, lm.model, lm.tokenizer, meta)
     return meta

@@ -15,6 +15,7 @@ core records it for the frame and falls back (Cache within the reuse age, else D
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +27,7 @@ from asscg.llm.config import BackendConfig
 from ..fastslow.slow_planner import DeliberativePlanner, SlowDecision
 from ..paths import DRIVING_LM_DIR
 from .grammar import ANSWER_SCHEMA, DrivingAnswer, answer_schema, format_answer, parse_answer
-from .prompt import messages
+from .prompt import PROMPT_VERSION, messages
 
 
 SLOW_KINDS = ("deliberative", "language")
@@ -61,8 +62,9 @@ class LanguageSlowPlanner:
         self.last = LanguageCall()
 
     def plan(self, obs) -> SlowDecision:
-        targets = self.rollout.lane_targets(obs)
-        msgs = messages(obs, targets)
+        offsets = self.rollout.lane_target_offsets(obs)
+        targets = tuple(offsets)
+        msgs = messages(obs, offsets)
         call = LanguageCall(prompt=msgs[-1]["content"])
         self.last = call
         reply = self.backend.complete(msgs, answer_schema(targets))
@@ -113,6 +115,19 @@ class SlowPlannerSpec:
         return BackendConfig.from_dict(opts)
 
 
+def check_prompt_version(model_dir: Path) -> None:
+    """Refuse a driving LM distilled on another prompt version (it would read prompts it was not trained on).
+    Checkpoints without ``asscg_driving_lm.json`` (any other local model) are not checked."""
+    meta_path = model_dir / "asscg_driving_lm.json"
+    if not meta_path.is_file():
+        return
+    found = json.loads(meta_path.read_text()).get("prompt_version")
+    if found != PROMPT_VERSION:
+        raise ValueError(f"{meta_path}: prompt_version {found}, but the prompt is version {PROMPT_VERSION}; distil "
+                         "the driving LM again (python -m asscg.adapters.nuplan_like.llm.distill) or check out the "
+                         "prompt it was trained with")
+
+
 def make_slow_planner(spec: SlowPlannerSpec | dict, default_budget: int) -> DeliberativePlanner | LanguageSlowPlanner:
     """The slow planner ``spec`` describes (a backend of kind "openai" checks its server now, so an unreachable
     one fails here, naming the URL, before any episode starts)."""
@@ -120,7 +135,9 @@ def make_slow_planner(spec: SlowPlannerSpec | dict, default_budget: int) -> Deli
     if spec.kind == "deliberative":
         return DeliberativePlanner(budget=default_budget if spec.budget is None else spec.budget)
     cfg = spec.backend_config()
-    if cfg.kind == "local" and not Path(cfg.model_dir).is_dir():
-        raise FileNotFoundError(f"slow_planner.backend.model_dir {cfg.model_dir} does not exist (the built-in "
-                                "driving LM is made by `python -m asscg.adapters.nuplan_like.llm.distill`)")
+    if cfg.kind == "local":
+        if not Path(cfg.model_dir).is_dir():
+            raise FileNotFoundError(f"slow_planner.backend.model_dir {cfg.model_dir} does not exist (the built-in "
+                                    "driving LM is made by `python -m asscg.adapters.nuplan_like.llm.distill`)")
+        check_prompt_version(Path(cfg.model_dir))
     return LanguageSlowPlanner(make_backend(cfg, ANSWER_SCHEMA))

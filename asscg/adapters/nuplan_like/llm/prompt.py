@@ -5,23 +5,30 @@ equal prompts and a small tokenizer covers them. Positions of agents, lights and
 frame: ``s`` = arc length along the route from the ego's projection (ahead +), ``d`` = lateral offset from the
 route centreline (left +). Example::
 
-    frame 40 t=4.0s following_lane_with_lead
+    frame 40 t=4.0s
     ego v=10.8 a=-1.2 limit=13.4 d=-0.3
-    targets route hold left
+    targets route=+0 left=+4
     route 25m:+0 50m:+0 100m:+12 limit=13.4
     lights red s=23 d=0
     crosswalks s=31
+    lane route lead s=+23 v=8.1 rear s=-18 v=8.8
+    lane left lead none rear s=-19 v=17.5
     agents 9
-    car s=23 d=0 v=8.1 h=+0
-    ped s=30 d=-5 v=1.2 h=+90
+    car s=+23 d=+0 v=8.1 h=+0
+    ped s=+30 d=-5 v=1.2 h=+90
 
 ``targets`` lists the lane targets (:data:`~asscg.adapters.nuplan_like.fastslow.slow_planner.LANES`) available at
-this frame; agents are the :data:`MAX_AGENTS` nearest within :data:`AGENT_RANGE_M`, nearest first (``car``:
-vehicle up to :data:`LONG_VEHICLE_M`, ``truck``: longer, ``ped``: pedestrian, ``cyc``: anything else), with their
-heading relative to the route's heading at their position.
+this frame with their lateral offsets; each target's ``lane`` line names the nearest vehicle ahead of the ego
+(``lead``) and behind it (``rear``) within :data:`LANE_HALF_WIDTH_M` of that offset and :data:`AGENT_RANGE_M` of
+the ego, the gaps the planner's search weighs against each other. Agents are the :data:`MAX_AGENTS` nearest
+within :data:`AGENT_RANGE_M`, nearest first (``car``: vehicle up to :data:`LONG_VEHICLE_M`, ``truck``: longer,
+``ped``: pedestrian, ``cyc``: anything else), with their heading relative to the route's heading at their position.
+The scenario type is not in it: a slow planner reads the scene, not the benchmark's label of it.
 """
 
 from __future__ import annotations
+
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -32,6 +39,11 @@ AGENT_RANGE_M = 60.0
 LIGHT_RANGE_M = 80.0
 CROSSWALK_RANGE_M = 60.0
 LONG_VEHICLE_M = 7.5
+LANE_HALF_WIDTH_M = 2.0
+PROMPT_VERSION = 3
+"""Bump when :func:`render_prompt` or the grammar change what they write: it keys the distillation data and a
+driving LM records the version it was trained on (1: the first line also named the scenario type; 2: without it;
+3: the targets' offsets and per-target lead and rear vehicles)."""
 ROUTE_LOOKAHEAD_M = (25.0, 50.0, 100.0)
 
 SYSTEM_PROMPT = (
@@ -68,16 +80,32 @@ def _kind(kind: str, length: float) -> str:
     return "cyc"
 
 
-def render_prompt(obs: Observation, targets: tuple[str, ...]) -> str:
-    """The prompt of ``obs`` (see the module docstring); ``targets``: the lane targets available at this frame."""
+def _gap(s: np.ndarray, v: np.ndarray, ahead: bool) -> str:
+    sel = s > 0 if ahead else s < 0
+    if not sel.any():
+        return "none"
+    i = np.flatnonzero(sel)[np.argmin(np.abs(s[sel]))]
+    return f"s={_signed(s[i])} v={_speed(v[i])}"
+
+
+def render_prompt(obs: Observation, targets: Mapping[str, float]) -> str:
+    """The prompt of ``obs`` (see the module docstring).
+
+    Args:
+        targets: the lane targets available at this frame, in the planner's order (``route`` first), each with
+            its lateral offset from the route centreline [m] (``DeliberativePlanner.lane_target_offsets``).
+    """
+    if not isinstance(targets, Mapping):
+        raise TypeError("render_prompt: targets must map each lane target to its offset [m], e.g. "
+                        "DeliberativePlanner.lane_target_offsets(obs)")
     rs, rxy, rh = obs.route_s, obs.route_xy, obs.route_heading
     ego = obs.ego
     s0, d0, _ = project_many(rxy, rs, np.asarray(ego.rear_xy, np.float64)[None])
     h0 = float(np.interp(float(s0[0]), rs, rh))
     accel = float(np.dot(ego.acceleration_xy, [np.cos(ego.heading), np.sin(ego.heading)]))
-    lines = [f"frame {obs.frame} t={obs.time_s:.1f}s {obs.scenario_type}",
+    lines = [f"frame {obs.frame} t={obs.time_s:.1f}s",
              f"ego v={_speed(ego.speed)} a={_speed(accel)} limit={_speed(obs.speed_limit)} d={_speed(d0[0])}",
-             "targets " + " ".join(targets)]
+             "targets " + " ".join(f"{name}={_signed(off)}" for name, off in targets.items())]
     route = []
     for ahead in ROUTE_LOOKAHEAD_M:
         if ahead <= rs[-1]:
@@ -105,24 +133,29 @@ def render_prompt(obs: Observation, targets: tuple[str, ...]) -> str:
     lines.append("crosswalks " + (" ".join(walks) if walks else "none"))
     ag = obs.agents
     rows = []
-    if ag.n:
-        xy = np.asarray(ag.xy, np.float64)
-        dist = np.linalg.norm(xy - np.asarray(ego.center_xy, np.float64)[None], axis=1)
-        near = [i for i in np.argsort(dist, kind="stable") if dist[i] < AGENT_RANGE_M][:MAX_AGENTS]
-        if near:
-            sel = np.asarray(near)
-            a_s, a_d, _ = project_many(rxy, rs, xy[sel])
-            h_r = np.interp(a_s, rs, rh)
-            dh = _wrap_deg(np.asarray(ag.heading, np.float64)[sel] - h_r)
-            speed = np.linalg.norm(np.asarray(ag.velocity, np.float64)[sel], axis=1)
-            for j, i in enumerate(near):
-                rows.append(f"{_kind(ag.kind[i], float(ag.length[i]))} s={_signed(a_s[j] - s0[0])} "
-                            f"d={_signed(a_d[j])} v={_speed(speed[j])} h={_signed(dh[j])}")
+    gaps = {name: ("none", "none") for name in targets}
+    xy = np.asarray(ag.xy, np.float64).reshape(-1, 2)
+    dist = np.linalg.norm(xy - np.asarray(ego.center_xy, np.float64)[None], axis=1)
+    in_range = np.flatnonzero(dist < AGENT_RANGE_M)
+    if in_range.size:
+        a_s, a_d, _ = project_many(rxy, rs, xy[in_range])
+        rel_s = a_s - s0[0]
+        speed = np.linalg.norm(np.asarray(ag.velocity, np.float64)[in_range], axis=1)
+        dh = _wrap_deg(np.asarray(ag.heading, np.float64)[in_range] - np.interp(a_s, rs, rh))
+        for j in np.argsort(dist[in_range], kind="stable")[:MAX_AGENTS]:
+            i = in_range[j]
+            rows.append(f"{_kind(ag.kind[i], float(ag.length[i]))} s={_signed(rel_s[j])} "
+                        f"d={_signed(a_d[j])} v={_speed(speed[j])} h={_signed(dh[j])}")
+        vehicle = np.asarray([ag.kind[i] != "pedestrian" for i in in_range])
+        for name, off in targets.items():
+            inside = vehicle & (np.abs(a_d - off) < LANE_HALF_WIDTH_M)
+            gaps[name] = (_gap(rel_s[inside], speed[inside], True), _gap(rel_s[inside], speed[inside], False))
+    lines += [f"lane {name} lead {lead} rear {rear}" for name, (lead, rear) in gaps.items()]
     lines.append(f"agents {len(rows)}")
     lines += rows
     return "\n".join(lines)
 
 
-def messages(obs: Observation, targets: tuple[str, ...]) -> list[dict]:
+def messages(obs: Observation, targets: Mapping[str, float]) -> list[dict]:
     """The chat messages of one query: the system prompt (task and grammar) and the scene."""
     return [{"role": "system", "content": SYSTEM_PROMPT}, {"role": "user", "content": render_prompt(obs, targets)}]
