@@ -5,9 +5,10 @@ Data: for each scene (the first ``per_type`` of each type of the split) one epis
 reference planner (cheap, non-privileged) through the core's frame step; every ``stride``-th frame the
 deliberative planner of ``budget`` (the fast planner's default slow planner: the budget its weights were trained
 with) plans on the frame's observation, and the pair (``prompt.render_prompt``, ``grammar.format_answer`` of
-``grammar.answer_of_decision``) is kept. The pairs of a split are cached as JSON lines under
-``$ASSCG_CACHE/nuplan_like/llm_data/`` (keyed by split, scenes, stride, budget, driver and the prompt version), so
-a rerun only trains.
+``grammar.answer_of_decision``) is kept. Each scene's pairs are cached as one JSON-lines file in a folder under
+``$ASSCG_CACHE/nuplan_like/llm_data/`` keyed by split, stride, budget, driver and the prompt version
+(``pairs_dir``), so a rerun only trains, a larger split reuses the scenes a smaller one labelled, and a killed
+collection resumes; the episodes run through the executor (``executor``, ``workers``).
 
 Training: teacher forcing, cross-entropy on the answer tokens and the end-of-answer token only (the prompt is
 context), AdamW, cosine decay, ``epochs`` passes. Evaluation (val frames): ``parse_rate`` = fraction of answers
@@ -18,7 +19,8 @@ answers, and the per-call latency of the in-process model [s]; once with free de
 the answer schema with the prompt's lane targets (``val_constrained``: what the local backend and ``serve-slow``
 answer). Run::
 
-    python -m asscg.adapters.nuplan_like.llm.distill --train-per-type 4 --val-per-type 1 --stride 3 --epochs 8
+    python -m asscg.adapters.nuplan_like.llm.distill --train-per-type 20 --val-per-type 2 --stride 6 --epochs 8 \
+        --executor local --workers 2
 
 The checkpoint goes to ``configs/nuplan_like/weights/driving_lm/`` (``--out``) with the settings and figures in its
 ``asscg_driving_lm.json``.
