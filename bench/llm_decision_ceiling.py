@@ -23,43 +23,16 @@ import time
 
 import numpy as np
 
-from asscg.adapters.nuplan_like.benchmark import NuplanLikeBenchmark
 from asscg.adapters.nuplan_like.fastslow.slow_planner import DeliberativePlanner
 from asscg.adapters.nuplan_like.fastslow.training import split_scenes
-from asscg.adapters.nuplan_like.llm.distill import collect_pairs, spread_frames
+from asscg.adapters.nuplan_like.llm.distill import collect_pairs, drive_and_tap, spread_frames
 from asscg.adapters.nuplan_like.llm.grammar import answer_of_decision, parse_answer
-from asscg.adapters.nuplan_like.planners import make_planner
-from asscg.adapters.nuplan_like.planners.base import PlannerAdapter
 from asscg.core.io import atomic_write_json
-from asscg.core.policies import make_policy
-from asscg.core.stepper import EpisodeStepper, run_stepper
 
 
 def key_of(planner: DeliberativePlanner, obs) -> tuple[str, bool, bool]:
     a = answer_of_decision(planner.plan(obs))
     return a.lane, a.yields, a.stop
-
-
-class _Keys:
-    """The schedule ``never``, taking every planner's decision key every ``stride``-th frame."""
-
-    learned = False
-    privileged = False
-    name = "never"
-
-    def __init__(self, stepper, planners, stride):
-        self.base, self.stepper, self.planners, self.stride = make_policy("never"), stepper, planners, stride
-        self.rows: list[dict] = []
-
-    def reset(self, context) -> None:
-        self.base.reset(context)
-
-    def act(self, inp):
-        if inp.frame % self.stride == 0:
-            obs = self.stepper.obs
-            self.rows.append({"scene_id": obs.scene_id, "frame": int(obs.frame),
-                              "keys": [key_of(p, obs) for p in self.planners]})
-        return self.base.act(inp)
 
 
 def main() -> None:
@@ -76,14 +49,10 @@ def main() -> None:
     planners = ([DeliberativePlanner(budget=args.budget)]
                 + [DeliberativePlanner(budget=args.budget, noise_seed=k) for k in range(1, args.draws + 1)]
                 + [DeliberativePlanner(budget=args.budget, noise_per_m=0.0)])
-    bench = NuplanLikeBenchmark()
     rows: list[dict] = []
     for sc in split_scenes(args.split, args.per_type):
-        adapter = PlannerAdapter(make_planner("idm"))
-        stepper = EpisodeStepper(bench, adapter, sc, policy_name="never").start()
-        labeller = _Keys(stepper, planners, args.stride)
-        run_stepper(stepper, labeller)
-        rows += labeller.rows
+        rows += drive_and_tap(sc, "idm", args.stride, lambda obs: {"scene_id": obs.scene_id, "frame": int(obs.frame),
+                                                                   "keys": [key_of(p, obs) for p in planners]})
     # the labels are exactly the distillation pairs' answers (same episodes, same draws)
     pairs = collect_pairs(args.split, args.per_type, args.stride, args.budget)
     recorded = [(a.lane, a.yields, a.stop) for a in (parse_answer(p["answer"]) for p in pairs)]

@@ -36,6 +36,7 @@ import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any, Callable
 
 import numpy as np
 
@@ -107,30 +108,47 @@ class DistillConfig:
 
 # -- data -------------------------------------------------------------------------------------------------------
 
-class _PairLabeller:
-    """The schedule ``never`` (the reference planner alone), taking a (prompt, answer) pair every stride-th frame
-    from the stepper's observation before the frame is planned."""
+class StrideTap:
+    """The schedule ``never`` (the reference planner alone) that records ``take(obs)`` every ``stride``-th frame,
+    from the stepper's observation before the frame is planned (``records``)."""
 
     learned = False
     privileged = False
     name = "never"
 
-    def __init__(self, stepper: EpisodeStepper, slow: DeliberativePlanner, stride: int):
-        self.base, self.stepper, self.slow, self.stride = make_policy("never"), stepper, slow, stride
-        self.pairs: list[dict] = []
+    def __init__(self, stepper: EpisodeStepper, stride: int, take: Callable[[Any], dict]):
+        self.base, self.stepper, self.stride, self.take = make_policy("never"), stepper, stride, take
+        self.records: list[dict] = []
 
     def reset(self, context) -> None:
         self.base.reset(context)
 
     def act(self, inp):
         if inp.frame % self.stride == 0:
-            obs = self.stepper.obs
-            dec = self.slow.plan(obs)
-            ans = answer_of_decision(dec)
-            self.pairs.append({"scene_id": obs.scene_id, "scenario_type": obs.scenario_type, "frame": int(obs.frame),
-                               "prompt": render_prompt(obs, self.slow.lane_target_offsets(obs)),
-                               "answer": format_answer(ans), "speed_factor": float(dec.speed_factor)})
+            self.records.append(self.take(self.stepper.obs))
         return self.base.act(inp)
+
+
+def drive_and_tap(scenario: Scenario, driver: str, stride: int, take: Callable[[Any], dict]) -> list[dict]:
+    """One episode of ``scenario`` driven by the reference planner ``driver``, with ``take(obs)`` recorded every
+    ``stride``-th frame (raises when the episode fails)."""
+    bench = NuplanLikeBenchmark()
+    planner = make_planner(driver)
+    adapter = PlannerAdapter(planner, privileged_source=bench.privileged_state if planner.privileged else None)
+    stepper = EpisodeStepper(bench, adapter, scenario, policy_name="never").start()
+    tap = StrideTap(stepper, stride, take)
+    run_stepper(stepper, tap)
+    if stepper.failure:
+        raise RuntimeError(f"distill: the episode of {scenario.scene_id} failed: {stepper.failure}")
+    return tap.records
+
+
+def pair_of(slow: DeliberativePlanner, obs) -> dict:
+    """The (prompt, answer) pair of one observation: the deliberative planner's decision as the answer."""
+    dec = slow.plan(obs)
+    return {"scene_id": obs.scene_id, "scenario_type": obs.scenario_type, "frame": int(obs.frame),
+            "prompt": render_prompt(obs, slow.lane_target_offsets(obs)),
+            "answer": format_answer(answer_of_decision(dec)), "speed_factor": float(dec.speed_factor)}
 
 
 @dataclass(frozen=True)
@@ -149,15 +167,9 @@ def collect_scene_pairs(job: PairJob) -> str:
     """Drive ``job.scenario`` with the reference planner and write its (prompt, answer) pairs, unless written."""
     path = Path(job.path)
     if not path.is_file():
-        bench = NuplanLikeBenchmark()
-        planner = make_planner(job.driver)
-        adapter = PlannerAdapter(planner, privileged_source=bench.privileged_state if planner.privileged else None)
-        stepper = EpisodeStepper(bench, adapter, job.scenario, policy_name="never").start()
-        labeller = _PairLabeller(stepper, DeliberativePlanner(budget=job.budget), job.stride)
-        run_stepper(stepper, labeller)
-        if stepper.failure:
-            raise RuntimeError(f"distill: the episode of {job.scenario.scene_id} failed: {stepper.failure}")
-        atomic_write_text(path, "".join(json.dumps(p, sort_keys=True) + "\n" for p in labeller.pairs))
+        slow = DeliberativePlanner(budget=job.budget)
+        pairs = drive_and_tap(job.scenario, job.driver, job.stride, lambda obs: pair_of(slow, obs))
+        atomic_write_text(path, "".join(json.dumps(p, sort_keys=True) + "\n" for p in pairs))
     return job.path
 
 
