@@ -1,5 +1,5 @@
-# Quick end-to-end demo on the synthetic benchmark: every stage, every row, three training seeds; 8 min 46 s on an
-# otherwise idle 2-core machine (bench/results/synthetic_quick_tuning.json, chosen.test_read_once).
+# Quick end-to-end demo on the synthetic benchmark: every stage, every row, three training seeds; the pipeline took
+# 3 min 58 s on an idle 2-core machine (`make demo` from a fresh clone 6 min 33 s, the install included).
 # The acceptance figures use configs/synthetic/full.yaml (more scenes, rollouts and rounds).
 # Settings chosen on the val split (24 scenes; bench/results/synthetic_quick_tuning.json), test read once.
 # slow_work 100 instead of 300: the slow planner deliberates a third as long (about 1.5 instead of 4.5 ms per call);
@@ -26,6 +26,6 @@ train: {seeds: [0, 1, 2], algos: [grpo, ppo], rounds: 3}
 eval:
   random_seeds: 3
   note: >-
-    Full preset (48 training scenes, 12 GRPO rounds, 3 seeds, 80 test scenes; 37 min on 2 cores; measured before
-    contract v2): SFT+GRPO 87.85 ± 0.75 at 39.6 % queries, best fixed stride 80.06, optimum 91.87 --
+    Full preset (48 training scenes, 12 GRPO rounds, 3 seeds, 80 test scenes; 32 min on 2 cores):
+    SFT+GRPO 88.42 ± 0.05 at 42.7 % queries, best fixed stride 80.06, optimum 91.87 --
     asscg demo --benchmark synthetic --config configs/synthetic/full.yaml --out runs/synthetic_full train.algos=[grpo]
