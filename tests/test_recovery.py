@@ -20,7 +20,8 @@ from asscg.cli import run
 from asscg.core.data import MANIFEST, episode_digest, read_episodes, verify_log
 
 ROOT = Path(__file__).resolve().parents[1]
-ARGS = ["benchmark.options={n_train: 8, n_val: 2, n_test: 2, n_frames: 60}", "collect.strides=[1,5]",
+# 36 episodes in shards of 2: three kills, each at most 6 shards' worth of episodes past the last, stay short of the end
+ARGS = ["benchmark.options={n_train: 12, n_val: 2, n_test: 2, n_frames: 60}", "collect.strides=[1,5]",
         "collect.chunk=2"]
 
 
@@ -59,11 +60,12 @@ def test_collect_killed_three_times_then_resumed_is_exact(tmp_path, reference):
         before = n_logged(log_dir)
         proc = subprocess.Popen(collect_cmd(tmp_path, "executor=local", "workers=1"), cwd=ROOT,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        target = before + 2 * rng.randint(1, 3)  # a random point: 1-3 more shards, then up to 0.5 s later
+        target = before + 2 * rng.randint(1, 3)  # a random point: 1-3 more shards, then up to 50 ms later
         deadline = time.time() + 300
         while n_logged(log_dir) < target and proc.poll() is None and time.time() < deadline:
-            time.sleep(0.05)
-        time.sleep(rng.uniform(0.0, 0.5))
+            time.sleep(0.01)
+        # short: on a fast machine half a second covers many cheap shards and the run could reach its end
+        time.sleep(rng.uniform(0.0, 0.05))
         proc.send_signal(signal.SIGKILL)
         assert proc.wait() == -signal.SIGKILL, "the collection finished before it could be killed"
         verify_log(log_dir)  # what a killed writer left is a valid log
