@@ -133,7 +133,8 @@ def main() -> None:
         with torch.no_grad():
             pv = net(torch.tensor((xv - mean) / std)).argmax(1).numpy()
             pt = net(torch.tensor((xs - mean) / std)).argmax(1).numpy()
-        runs.append({"seed": seed, "val_agreement": float((pv == yv).mean()), "train_agreement": float((pt == ys).mean()),
+        runs.append({"seed": seed, "val_agreement": float((pv == yv).mean()),
+                     "train_agreement": float((pt == ys).mean()),
                      "val_lane": float(np.mean([keys[a][0] == keys[b][0] for a, b in zip(pv, yv)])),
                      "val_yield_stop": float(np.mean([keys[a][1:] == keys[b][1:] for a, b in zip(pv, yv)]))})
     agree = [r["val_agreement"] for r in runs]

@@ -571,6 +571,8 @@ def test_training_collection_caches_each_scene_and_resumes(tmp_path, monkeypatch
         training.FastTrainConfig(executor="threads")
     with pytest.raises(ValueError, match="mode_selection must be one of"):
         training.FastTrainConfig(mode_selection="best")
+    with pytest.raises(ValueError, match="threads must be >= 1, got 0"):
+        training.FastTrainConfig(threads=0)
 
 
 def test_stage_i_resumes_at_the_interrupted_aggregation_round(tmp_path, monkeypatch):
@@ -613,8 +615,10 @@ def test_stage_i_resumes_at_the_interrupted_aggregation_round(tmp_path, monkeypa
     monkeypatch.setattr(training, "train_stage", fake_train_stage)
     cfg = training.FastTrainConfig(max_per_type=1, stride=50, dagger_rounds=2, epochs_i=4, executor="serial",
                                    out=str(tmp_path / "fp"), slow_budget=0)
+    threads = torch.get_num_threads()
     with pytest.raises(Killed):
         training.train(cfg)
+    assert torch.get_num_threads() == threads  # the caller's thread count is restored, also after a failure
     assert stages == [(False, 4, 42), (False, 5, 84)]  # round 0, round 1; round 2 killed while labelling
     n_labelled = len(labelled)
     stages.clear()

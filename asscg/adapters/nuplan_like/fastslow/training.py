@@ -88,6 +88,8 @@ class FastTrainConfig:
         out: checkpoint stem; seed: torch / sampling seed.
         executor / workers: where the scenes are labelled (``serial``, ``local`` process pool, ``ray``); each
         scene is cached on its own, so an interrupted collection resumes.
+        threads: torch threads of the training stages (2 on a 2-core machine: stage (i) 0.78 instead of 1.30 ms
+            per sample and epoch); the weights depend on it (summation order), so it keys the cached stage (i).
     """
 
     split: str = "train"
@@ -117,11 +119,14 @@ class FastTrainConfig:
     out: str = str(DEFAULT_WEIGHTS)
     executor: str = "local"
     workers: int | None = None
+    threads: int = 1
 
     def __post_init__(self):
         fx.feature_spec(self.feature_version)
         if self.executor not in EXECUTORS:
             raise ValueError(f"FastTrainConfig.executor must be one of {EXECUTORS}, got {self.executor!r}")
+        if self.threads < 1:
+            raise ValueError(f"FastTrainConfig.threads must be >= 1, got {self.threads}")
         if self.mode_selection not in SELECTIONS:
             raise ValueError(f"FastTrainConfig.mode_selection must be one of {SELECTIONS}, got "
                              f"{self.mode_selection!r}")
@@ -533,6 +538,17 @@ def with_age_input(model: FastPlanner, age_gate: bool = False) -> FastPlanner:
 
 
 def train(cfg: FastTrainConfig) -> Path:
+    """Train the fast planner of ``cfg`` (stage (i) + aggregation rounds, stage (iii)); returns the checkpoint stem.
+    Runs with ``cfg.threads`` torch threads and restores the caller's count afterwards."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(cfg.threads)
+    try:
+        return _train(cfg)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _train(cfg: FastTrainConfig) -> Path:
     torch.manual_seed(cfg.seed)
     model = FastPlanner(FastPlannerConfig(d_model=cfg.d_model, guidance_dim=GUIDANCE_DIM,
                                           feature_version=cfg.feature_version))
@@ -547,6 +563,8 @@ def train(cfg: FastTrainConfig) -> Path:
         key_i["feature_version"] = cfg.feature_version
     if cfg.mode_selection != "learned":  # the aggregation rounds are driven with it
         key_i["mode_selection"] = cfg.mode_selection
+    if cfg.threads != 1:  # stage (i) caches made before the option existed used one thread
+        key_i["threads"] = cfg.threads
     stem_i = _dataset_path("stage_i_" + hashlib.sha256(json.dumps(key_i, sort_keys=True).encode()).hexdigest()[:12]
                            ).with_suffix("")
     cached_i = None
@@ -607,7 +625,6 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("overrides", nargs="*")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
-    torch.set_num_threads(1)
     cfg = load_config(FastTrainConfig, args.config, args.overrides)
     print(f"wrote {train(cfg)}")
 
