@@ -627,3 +627,27 @@ def test_stage_i_resumes_at_the_interrupted_aggregation_round(tmp_path, monkeypa
         training.train(cfg)
     assert stages == [(False, 5, 126), (True, 30, 126)]  # straight to round 2, then stage (iii)
     assert len(labelled) == n_labelled + 14  # only round 2's scenes were labelled now
+
+
+def test_a_short_training_stage_runs_and_too_few_samples_are_refused(tmp_path, monkeypatch):
+    """One epoch of a few batches trains (the LR schedule of fewer than 20 steps once divided by zero); fewer
+    samples than one batch get an error that says what to change."""
+    from asscg.adapters.nuplan_like.benchmark import NuplanLikeBenchmark
+    from asscg.adapters.nuplan_like.fastslow import features as fx
+    from asscg.adapters.nuplan_like.fastslow import training
+    from asscg.adapters.nuplan_like.fastslow.fast_model import FastPlanner, FastPlannerConfig
+    from asscg.adapters.nuplan_like.fastslow.slow_planner import GUIDANCE_DIM, DeliberativePlanner
+    from asscg.adapters.nuplan_like.manifests import seeds_split
+
+    monkeypatch.setenv("ASSCG_CACHE", str(tmp_path))
+    scene = seeds_split(1, types=("stopping_with_lead",))[0]
+    data = training.collect_scene(NuplanLikeBenchmark(), scene, 10, DeliberativePlanner(budget=0), None, None,
+                                  fx.feature_spec(2))
+    data["episode"] = np.zeros(len(data["frame"]), np.int32)
+    model = FastPlanner(FastPlannerConfig(d_model=32, guidance_dim=GUIDANCE_DIM, feature_version=2))
+    cfg = training.FastTrainConfig(batch_size=4, stride=10, feature_version=2, out=str(tmp_path / "fp"))
+    for guided in (False, True):
+        losses = training.train_stage(model, data, cfg, guided=guided, epochs=1)
+        assert len(losses) == 1 and np.isfinite(losses[0])
+    with pytest.raises(ValueError, match="15 samples are fewer than one batch .batch_size 64.: label more scenes"):
+        training.train_stage(model, data, dataclasses.replace(cfg, batch_size=64), guided=False, epochs=1)

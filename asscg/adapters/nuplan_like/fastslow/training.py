@@ -411,8 +411,13 @@ def train_stage(model: FastPlanner, data: dict, cfg: FastTrainConfig, *, guided:
     opt = torch.optim.AdamW([{"params": inj, "lr": lrs[0]}, {"params": rest, "lr": lrs[1]}],
                             weight_decay=cfg.weight_decay)
     n = len(data["target"])
-    steps = max(1, epochs * (n // cfg.batch_size))
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, lrs, total_steps=steps, pct_start=0.1)
+    if n < cfg.batch_size:
+        raise ValueError(f"fast_train: {n} samples are fewer than one batch (batch_size {cfg.batch_size}): "
+                         "label more scenes or lower batch_size")
+    steps = epochs * (n // cfg.batch_size)
+    # at least 20 scheduled steps: below that OneCycleLR's 10 % warm-up is under one step and it divides by zero
+    # (a short run then ends early in the schedule; every run of 20 steps or more is unchanged)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, lrs, total_steps=max(steps, 20), pct_start=0.1)
     feats = {k: torch.as_tensor(data[k]) for k in fx.FEATURE_KEYS}
     target = torch.as_tensor(data["target"])
     max_stale = max(1, cfg.max_stale // cfg.stride)
