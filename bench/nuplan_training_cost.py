@@ -33,21 +33,17 @@ def main() -> None:
     pick = [scenes[i] for i in (0, 61, 185, 430, 700)]  # several types
     spec = fx.feature_spec(2)
     out = {"scenes": [sc.scene_id for sc in pick], "stride": 3, "slow_budget": 8, "feature_version": 2}
-    data = []
-    t = time.time()
-    for sc in pick:
-        t1 = time.time()
-        data.append(T.collect_scene(NuplanLikeBenchmark(), sc, 3, DeliberativePlanner(budget=8), None, None, spec))
-        print("round0", sc.scene_id, round(time.time() - t1, 2), flush=True)
-    out["round0_s_per_scene"] = (time.time() - t) / len(pick)
     drv = FastSlowAdapter(weights="configs/nuplan_like/weights/candidates/fast_planner_v2_15", slow_budget=8,
                           mode_selection="safe")
-    t = time.time()
-    for sc in pick:
-        t1 = time.time()
-        data.append(T.collect_scene(NuplanLikeBenchmark(), sc, 3, DeliberativePlanner(budget=8), drv, None, spec))
-        print("round1", sc.scene_id, round(time.time() - t1, 2), flush=True)
-    out["round1_s_per_scene"] = (time.time() - t) / len(pick)
+    data = []
+    for tag, driver in (("round0", None), ("round1", drv)):
+        t = time.time()
+        for sc in pick:
+            t1 = time.time()
+            data.append(T.collect_scene(NuplanLikeBenchmark(), sc, 3, DeliberativePlanner(budget=8), driver, None,
+                                        spec))
+            print(tag, sc.scene_id, round(time.time() - t1, 2), flush=True)
+        out[f"{tag}_s_per_scene"] = (time.time() - t) / len(pick)
     cat = {k: np.concatenate([d[k] for d in data] * 8) for k in data[0]}
     out["samples_timed"] = int(len(cat["frame"]))
     cat["episode"] = np.repeat(np.arange(len(data) * 8), [len(d["frame"]) for d in data] * 8).astype(np.int32)
