@@ -6,9 +6,10 @@
 # nuplan_training_cost.json; two runs on 2026-12-22): labelling 4.3-4.8 s per scene expert-driven (round 0, the
 # scene's expert rollout included) and 3.8-6.9 s driven by a fast planner (round 1), one core each; training
 # 0.78-0.84 ms (stage i) and 1.19-1.38 ms (stage iii) per sample and epoch on 2 threads. For 840 scenes at stride 3
-# (42000 samples per round): round 0 ~34 min, stage (i) 25 + 12 epochs ~29 min, round 1 30-48 min, stage (iii)
-# 10 epochs of 84000 ~17 min, the val eval ~10 min: 2-2.3 h. Every session starts on a fresh machine (no cache),
-# so start it first thing.
+# (42000 samples per round), from the single-process figures: round 0 ~34 min, stage (i) 25 + 12 epochs ~29 min,
+# round 1 30-48 min, stage (iii) ~17 min, the val eval ~10 min. At scale the two labelling workers slow each other
+# down (round 0: 157 scenes in 663 s with 2 workers, 4.2 s per scene), so plan 3-3.5 h in all: more than one
+# 3-hour session, and every session starts on a fresh machine (no cache).
 #
 #   bash bench/tuning/nuplan_planner_60.sh [OUT_STEM]
 set -euo pipefail
