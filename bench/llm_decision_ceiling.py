@@ -31,8 +31,7 @@ from asscg.core.io import atomic_write_json
 
 
 def key_of(planner: DeliberativePlanner, obs) -> tuple[str, bool, bool]:
-    a = answer_of_decision(planner.plan(obs))
-    return a.lane, a.yields, a.stop
+    return answer_of_decision(planner.plan(obs)).decision
 
 
 def main() -> None:
@@ -55,7 +54,7 @@ def main() -> None:
                                                                    "keys": [key_of(p, obs) for p in planners]})
     # the labels are exactly the distillation pairs' answers (same episodes, same draws)
     pairs = collect_pairs(args.split, args.per_type, args.stride, args.budget)
-    recorded = [(a.lane, a.yields, a.stop) for a in (parse_answer(p["answer"]) for p in pairs)]
+    recorded = [parse_answer(p["answer"]).decision for p in pairs]
     if recorded != [tuple(r["keys"][0]) for r in rows]:
         raise SystemExit("the labels differ from the cached distillation pairs")
     rows = spread_frames(rows, args.max_frames)

@@ -81,12 +81,12 @@ def features(prompt: str) -> np.ndarray:
 
 
 def decision(answer: str) -> tuple[str, bool, bool]:
-    a = parse_answer(answer)
-    return a.lane, a.yields, a.stop
+    return parse_answer(answer).decision
 
 
 def train_probe(xs: np.ndarray, ys: np.ndarray, n_classes: int, seed: int, epochs: int = 300,
-                hidden: int = 128) -> torch.nn.Module:
+                hidden: int = 128) -> tuple[torch.nn.Module, np.ndarray, np.ndarray]:
+    """An MLP classifier of the decision key; returns it with the feature mean and std it normalises by."""
     torch.manual_seed(seed)
     mean, std = xs.mean(0), xs.std(0) + 1e-3
     net = torch.nn.Sequential(torch.nn.Linear(xs.shape[1], hidden), torch.nn.GELU(), torch.nn.Linear(hidden, hidden),
@@ -102,8 +102,7 @@ def train_probe(xs: np.ndarray, ys: np.ndarray, n_classes: int, seed: int, epoch
             loss.backward()
             opt.step()
     net.eval()
-    net.norm = (mean, std)
-    return net
+    return net, mean, std
 
 
 def main() -> None:
@@ -128,8 +127,7 @@ def main() -> None:
     yv = np.asarray([keys.index(decision(p["answer"])) for p in val])
     runs = []
     for seed in range(args.seeds):
-        net = train_probe(xs, ys, len(keys), seed)
-        mean, std = net.norm
+        net, mean, std = train_probe(xs, ys, len(keys), seed)
         with torch.no_grad():
             pv = net(torch.tensor((xv - mean) / std)).argmax(1).numpy()
             pt = net(torch.tensor((xs - mean) / std)).argmax(1).numpy()

@@ -20,7 +20,8 @@ from asscg.cli import run
 from asscg.core.data import MANIFEST, episode_digest, read_episodes, verify_log
 
 ROOT = Path(__file__).resolve().parents[1]
-# 36 episodes in shards of 2: three kills, each at most 6 shards' worth of episodes past the last, stay short of the end
+# 36 episodes in shards of 2: each of the three kills comes at most 3 shards (6 episodes) and 50 ms after the last,
+# so all three land before the end
 ARGS = ["benchmark.options={n_train: 12, n_val: 2, n_test: 2, n_frames: 60}", "collect.strides=[1,5]",
         "collect.chunk=2"]
 

@@ -180,9 +180,10 @@ def test_schema_pattern_matches_exactly_the_canonical_answers():
 
 
 def test_distillation_pairs_of_a_scene_are_written_once_and_match_the_planner(tmp_path):
-    """One scene's labelling episode writes its (prompt, answer) pairs atomically; a second call (a resumed
-    collection) reads the file instead of driving again."""
-    from asscg.adapters.nuplan_like.llm.distill import PairJob, collect_scene_pairs
+    """One scene's labelling episode writes its (prompt, answer) pairs atomically, equal to the deliberative
+    planner's decisions on the same episode; a second call (a resumed collection) reads the file instead of
+    driving again."""
+    from asscg.adapters.nuplan_like.llm.distill import PairJob, collect_scene_pairs, drive_and_tap, pair_of
     from asscg.adapters.nuplan_like.manifests import seeds_split
 
     scene = seeds_split(1, types=("stopping_with_lead",))[0]
@@ -195,7 +196,33 @@ def test_distillation_pairs_of_a_scene_are_written_once_and_match_the_planner(tm
         targets = tuple(tok.split("=")[0] for tok in line.split()[1:])
         assert parse_answer(p["answer"], targets).lane in targets
         assert p["prompt"].startswith(f"frame {p['frame']} ") and "stopping_with_lead" not in p["prompt"]
+    slow = DeliberativePlanner(budget=1)
+    assert drive_and_tap(scene, "idm", 60, lambda obs: pair_of(slow, obs)) == pairs
     before = (tmp_path / "pairs" / "s.jsonl").stat().st_mtime_ns
     collect_scene_pairs(job)
     assert (tmp_path / "pairs" / "s.jsonl").stat().st_mtime_ns == before
     assert list((tmp_path / "pairs").iterdir()) == [tmp_path / "pairs" / "s.jsonl"]  # no temporary left behind
+
+
+def test_lane_lines_name_the_nearest_vehicle_ahead_and_behind_in_each_target_lane():
+    """Each target's lead (rear) is a vehicle ahead of (behind) the ego within 2 m of the target's offset, and no
+    vehicle the prompt lists clearly inside that lane is nearer."""
+    obs = build_observation(run_frames("following_lane_with_lead", 1, "idm", frames=40))
+    planner = DeliberativePlanner(budget=0)
+    offsets = planner.lane_target_offsets(obs)
+    lines = render_prompt(obs, offsets).splitlines()
+    rows = [dict(kv.split("=") for kv in ln.split()[1:]) for ln in lines if ln.split()[0] in ("car", "truck", "cyc")]
+    checked = 0
+    for name, off in offsets.items():
+        tok = next(ln for ln in lines if ln.startswith(f"lane {name} ")).split()
+        lead, rear = tok[tok.index("lead") + 1:tok.index("rear")], tok[tok.index("rear") + 1:]
+        inside = [(int(r["s"]), float(r["v"])) for r in rows if abs(int(r["d"]) - round(off)) <= 1]
+        for part, sign in ((lead, 1), (rear, -1)):
+            cands = [c for c in inside if sign * c[0] > 0]
+            if part == ["none"]:
+                assert not cands
+                continue
+            s = int(part[0].removeprefix("s="))
+            assert sign * s > 0 and all(abs(s) <= abs(c[0]) for c in cands)
+            checked += 1
+    assert checked >= 3  # the scene has vehicles around the ego in the route lane and its neighbours

@@ -296,7 +296,7 @@ def evaluate(lm, pairs: list[dict], max_tokens: int = 64, constrained: bool = Fa
         parsed += 1
         lane_ok += ans.lane == ref.lane
         ys_ok += (ans.yields, ans.stop) == (ref.yields, ref.stop)
-        agree += (ans.lane, ans.yields, ans.stop) == (ref.lane, ref.yields, ref.stop)
+        agree += ans.decision == ref.decision
         err_f.append(abs(ans.speed_factor - ref.speed_factor))
     n = max(len(pairs), 1)
     lat = np.asarray(latency) if latency else np.zeros(1)
@@ -309,9 +309,9 @@ def evaluate(lm, pairs: list[dict], max_tokens: int = 64, constrained: bool = Fa
 
 def majority_agreement(train_pairs: list[dict], val_pairs: list[dict]) -> float:
     """Decision agreement of the constant answer most frequent in training (the floor a model must beat)."""
-    keys = [(a.lane, a.yields, a.stop) for a in (parse_answer(p["answer"]) for p in train_pairs)]
+    keys = [parse_answer(p["answer"]).decision for p in train_pairs]
     top = max(set(keys), key=keys.count)
-    val = [(a.lane, a.yields, a.stop) for a in (parse_answer(p["answer"]) for p in val_pairs)]
+    val = [parse_answer(p["answer"]).decision for p in val_pairs]
     return sum(k == top for k in val) / max(len(val), 1)
 
 

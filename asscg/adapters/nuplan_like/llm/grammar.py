@@ -65,6 +65,11 @@ class DrivingAnswer:
     stop: bool
     reason: str = ""
 
+    @property
+    def decision(self) -> tuple[str, bool, bool]:
+        """The decision key the agreement figures compare: (lane target, yield, stop)."""
+        return self.lane, self.yields, self.stop
+
     def __post_init__(self):
         if self.lane not in LANES:
             raise AnswerError(f"answer field 'lane' must be one of {LANES}, got {self.lane!r}")
