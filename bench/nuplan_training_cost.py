@@ -27,7 +27,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="bench/results/nuplan_training_cost.json")
     args = ap.parse_args()
-    os.environ["ASSCG_CACHE"] = tempfile.mkdtemp(prefix="asscg_cost_")  # uncached expert rollouts
+    with tempfile.TemporaryDirectory(prefix="asscg_cost_") as cache:  # uncached expert rollouts, removed after
+        os.environ["ASSCG_CACHE"] = cache
+        measure(args.out)
+
+
+def measure(out_path: str) -> None:
     torch.set_num_threads(1)
     scenes = T.split_scenes("train", 60)
     pick = [scenes[i] for i in (0, 61, 185, 430, 700)]  # several types
@@ -58,8 +63,8 @@ def main() -> None:
             ms = 1000 * (time.time() - t) / n
             out[f"ms_per_sample_epoch_{'iii' if guided else 'i'}_threads{threads}"] = ms
             print(threads, guided, round(ms, 3), flush=True)
-    out["command"] = "python bench/nuplan_training_cost.py --out " + args.out
-    atomic_write_json(args.out, out)
+    out["command"] = "python bench/nuplan_training_cost.py --out " + out_path
+    atomic_write_json(out_path, out)
     print(json.dumps(out, indent=1))
 
 
