@@ -38,8 +38,7 @@ def measure(out_path: str) -> None:
     pick = [scenes[i] for i in (0, 61, 185, 430, 700)]  # several types
     spec = fx.feature_spec(2)
     out = {"scenes": [sc.scene_id for sc in pick], "stride": 3, "slow_budget": 8, "feature_version": 2}
-    drv = FastSlowAdapter(weights="configs/nuplan_like/weights/candidates/fast_planner_v2_15", slow_budget=8,
-                          mode_selection="safe")
+    drv = FastSlowAdapter(slow_budget=8, mode_selection="safe")  # the committed (15-per-type, v2) planner
     data = []
     for tag, driver in (("round0", None), ("round1", drv)):
         t = time.time()

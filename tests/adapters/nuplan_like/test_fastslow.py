@@ -573,6 +573,8 @@ def test_training_collection_caches_each_scene_and_resumes(tmp_path, monkeypatch
         training.FastTrainConfig(mode_selection="best")
     with pytest.raises(ValueError, match="threads must be >= 1, got 0"):
         training.FastTrainConfig(threads=0)
+    with pytest.raises(ValueError, match="drive_with must be None or one of"):
+        training.FastTrainConfig(drive_with="best")
 
 
 def test_stage_i_resumes_at_the_interrupted_aggregation_round(tmp_path, monkeypatch):

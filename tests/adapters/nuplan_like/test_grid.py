@@ -56,3 +56,23 @@ def test_grid_runs_and_resumes(tmp_path):
     with pytest.raises(ConfigError, match="adapter_options.*new --out"):
         run_grid([sc], tmp_path, **{**kw, "adapter_options": {"seed": 1}})
     assert sorted((tmp_path / "parts").glob("part-*.parquet")) == parts
+
+
+def test_grid_refuses_a_folder_made_with_replaced_weights(tmp_path):
+    """The record holds the weights' sha256: weights retrained under the same name do not resume an old folder."""
+    import torch
+
+    from asscg.adapters.nuplan_like.fastslow.adapter import save_fast_planner
+    from asscg.adapters.nuplan_like.fastslow.fast_model import FastPlanner, FastPlannerConfig
+
+    torch.manual_seed(0)
+    save_fast_planner(tmp_path / "w", FastPlanner(FastPlannerConfig()))
+    opts = {"adapter_options": {"weights": str(tmp_path / "w")}}
+    run_grid([], tmp_path / "grid", **opts)
+    record = json.loads((tmp_path / "grid" / "grid_config.json").read_text())
+    assert len(record["weights_sha256"]) == 64
+    run_grid([], tmp_path / "grid", **opts)  # the same weights resume
+    torch.manual_seed(1)
+    save_fast_planner(tmp_path / "w", FastPlanner(FastPlannerConfig()))
+    with pytest.raises(ConfigError, match="weights_sha256.*new --out"):
+        run_grid([], tmp_path / "grid", **opts)

@@ -130,3 +130,26 @@ def test_adapter_mode_selection_option(base_obs):
     a, b = learned.plan_fast(obs, tokens, None), safe.plan_fast(obs, tokens, None)
     assert isinstance(b, Trajectory) and b.xy.shape == a.xy.shape
 
+
+
+def test_checkpoint_names_its_driving_selection(tmp_path):
+    """A checkpoint's own ``mode_selection`` (a promoted planner) comes before its recipe's; an option before both."""
+    import torch
+
+    from asscg.adapters.nuplan_like.fastslow.adapter import save_fast_planner
+    from asscg.adapters.nuplan_like.fastslow.fast_model import FastPlanner, FastPlannerConfig
+
+    torch.manual_seed(0)
+    model = FastPlanner(FastPlannerConfig()).eval()
+    save_fast_planner(tmp_path / "recipe", model, {"train_config": {"mode_selection": "safe"}})
+    save_fast_planner(tmp_path / "promoted", model, {"train_config": {"mode_selection": "learned"},
+                                                     "mode_selection": "safe"})
+    assert FastSlowAdapter(weights=tmp_path / "recipe", slow_budget=0).mode_selection == "safe"
+    assert FastSlowAdapter(weights=tmp_path / "promoted", slow_budget=0).mode_selection == "safe"
+    assert FastSlowAdapter(weights=tmp_path / "promoted", slow_budget=0,
+                           mode_selection="learned").mode_selection == "learned"
+
+
+def test_the_committed_planner_drives_safely():
+    committed = FastSlowAdapter()
+    assert committed.mode_selection == "safe" and committed.features.n_agents == 16 and committed.slow.budget == 8

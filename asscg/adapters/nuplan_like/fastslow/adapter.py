@@ -151,7 +151,8 @@ class FastSlowAdapter:
         mode_selection: how the trajectory is picked among the decoder's modes (:mod:`.mode_selection`):
             ``"learned"`` (the most probable) or ``"safe"`` (the most probable that a kinematic forecast of the
             agents in the fast range finds clear, else braked variants); ``None``: what the weights were
-            trained with (their ``train_config.mode_selection``; ``"learned"`` for weights that do not say).
+            trained with (their ``mode_selection``, else ``train_config.mode_selection``; ``"learned"`` for weights
+            that say neither).
         safety: the settings of ``"safe"`` (default ``SafetyCheck()``).
     """
 
@@ -174,7 +175,10 @@ class FastSlowAdapter:
                 model, meta = load_fast_planner(weights)
                 recipe = meta.get("train_config", {})
                 trained_budget = int(recipe.get("slow_budget", DEFAULT_SLOW_BUDGET))
-                trained_selection = str(recipe.get("mode_selection", DEFAULT_MODE_SELECTION))
+                # the checkpoint's own choice (``mode_selection``) before its recipe's: a planner trained with one
+                # selection can be promoted to drive with another
+                trained_selection = str(meta.get("mode_selection", recipe.get("mode_selection",
+                                                                            DEFAULT_MODE_SELECTION)))
         slow_budget = trained_budget if slow_budget is None else slow_budget
         self.mode_selection = trained_selection if mode_selection is None else mode_selection
         if self.mode_selection not in SELECTIONS:

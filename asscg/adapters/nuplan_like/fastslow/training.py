@@ -85,6 +85,8 @@ class FastTrainConfig:
         and stage (iii) continues for ``epochs_iii // 2`` epochs on all data. Empty = none.
         mode_selection: how the planner picks among its modes when it drives the aggregation rounds and, recorded
         in the checkpoint, when it is evaluated (``"learned"`` | ``"safe"``, see ``mode_selection.py``).
+        drive_with: the selection the checkpoint records for evaluation when it differs from the one that drove
+            the aggregation rounds (``None``: ``mode_selection``); it changes no weight, so no cache key reads it.
         out: checkpoint stem; seed: torch / sampling seed.
         executor / workers: where the scenes are labelled (``serial``, ``local`` process pool, ``ray``); each
         scene is cached on its own, so an interrupted collection resumes.
@@ -115,6 +117,7 @@ class FastTrainConfig:
     age_gate: bool = False
     guided_dagger_every: tuple[int, ...] = ()
     mode_selection: str = "learned"
+    drive_with: str | None = None
     seed: int = 0
     out: str = str(DEFAULT_WEIGHTS)
     executor: str = "local"
@@ -130,6 +133,9 @@ class FastTrainConfig:
         if self.mode_selection not in SELECTIONS:
             raise ValueError(f"FastTrainConfig.mode_selection must be one of {SELECTIONS}, got "
                              f"{self.mode_selection!r}")
+        if self.drive_with is not None and self.drive_with not in SELECTIONS:
+            raise ValueError(f"FastTrainConfig.drive_with must be None or one of {SELECTIONS}, got "
+                             f"{self.drive_with!r}")
 
 
 # -- data -------------------------------------------------------------------------------------------------------
@@ -619,6 +625,7 @@ def _train(cfg: FastTrainConfig) -> Path:
              "train_s": round(time.time() - t0, 1), "rounds": rounds}
     log.info("fast_train: %s", stats)
     path = save_fast_planner(cfg.out, model, {"generator_version": GENERATOR_VERSION, "train_config": asdict(cfg),
+                                              "mode_selection": cfg.drive_with or cfg.mode_selection,
                                               "train_stats": stats,
                                               "final_losses": {k: v[-1] for k, v in history.items()}})
     return path
