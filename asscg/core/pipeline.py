@@ -21,7 +21,7 @@ import dataclasses
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import torch
 
@@ -185,12 +185,14 @@ class Run:
         self.cfg = dataclasses.replace(cfg, benchmark=dataclasses.replace(b, options=options,
                                                                            adapter_options=adapter_options))
         self.ref = SuiteRef(b.name, options, b.adapter, adapter_options)
+        # the suite's own adapter only: another adapter's files are its author's to name
+        self.assets = dict(self.suite.assets(adapter_options)) if self.suite.assets and not b.adapter else {}
         self.adapter, _ = self.ref.adapter_and_privileged()
         self.space = self.suite.space
         self.action_names = list(self.space.members)
         self.executor = executor or make_executor(cfg.executor, cfg.workers)
         self.models_dir = self.out / "models"
-        self.stages = StageBook(self.out, stage_config(self.cfg), force)
+        self.stages = StageBook(self.out, stage_config(self.cfg, self.assets), force)
         save_resolved(self.cfg, self.out)
 
     def close(self) -> None:
@@ -233,10 +235,13 @@ def runtime_changes(rt: RuntimeConfig) -> dict[str, Any]:
     return {f.name: getattr(rt, f.name) for f in dataclasses.fields(rt) if getattr(rt, f.name) != getattr(default, f.name)}
 
 
-def stage_config(cfg: PipelineConfig) -> dict[str, Any]:
+def stage_config(cfg: PipelineConfig, assets: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The config as stage records see it: fault-drill settings at their defaults are left out, so folders made
-    before those options existed stay reusable (a drill's settings are recorded and kept apart)."""
+    before those options existed stay reusable (a drill's settings are recorded and kept apart); the suite's
+    ``assets`` (e.g. its weights' sha256), where it names any, join the benchmark section."""
     data = to_dict(cfg)
+    if assets:
+        data["benchmark"]["assets"] = dict(assets)
     changed = runtime_changes(cfg.runtime)
     for name in _FAULT_FIELDS:
         if name not in changed:
@@ -525,7 +530,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         stems = [(s, run.ckpt(row, s)) for s in run.cfg.train.seeds if run.ckpt(row, s).with_suffix(".json").exists()]
         if not stems:
             continue
-        book = StageBook(run.models_dir.parent, stage_config(run.cfg))
+        book = StageBook(run.models_dir.parent, stage_config(run.cfg, run.assets))
         for _, stem in stems:  # fail here, with the mismatch named, rather than inside a worker
             check_gate(run, stem)
             book.check(stem.name, SFT_KEYS if row == "sft" else RL_KEYS)

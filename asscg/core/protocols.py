@@ -460,6 +460,9 @@ class Suite:
             train the one-shot branches and return where they are); it must skip work already done. The options
             it returns are merged under ``benchmark.adapter_options`` and recorded in the run's config.
         splits: default split names.
+        assets: optional ``(adapter options) -> {name: identity}`` of the files the suite's own adapter loads
+            under those options (e.g. a weights file's sha256). A run records it with the benchmark section, so a
+            folder made with weights since replaced under the same name is refused rather than resumed.
     """
 
     name: str
@@ -474,6 +477,7 @@ class Suite:
     capabilities: frozenset = frozenset()
     prepare: Callable[[Any], None] | None = None
     splits: SuiteSplits = SuiteSplits()
+    assets: Callable[[Mapping[str, Any]], Mapping[str, Any]] | None = None
 
     def __post_init__(self):
         if not isinstance(self.space, ActionSpace):

@@ -10,7 +10,7 @@ GameFormer-style fast planner with the deliberative slow planner; ``benchmark.ad
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Mapping
 
 from asscg.core.actions import QCD_SPACE
 from asscg.core.protocols import Capability, Suite, SuiteKind, SuiteSplits
@@ -38,7 +38,33 @@ def build_suite(options: NuplanLikeConfig) -> Suite:
         planners={name: planner(name) for name in sorted(PLANNERS)},
         capabilities=frozenset({Capability.PRIVILEGED_STATE, Capability.FORK, Capability.SAVE_EPISODE}),
         splits=SuiteSplits(train="train", val="val", test="hard20"),
+        assets=adapter_assets,
     )
+
+
+def adapter_assets(adapter_options: Mapping[str, Any]) -> dict[str, str]:
+    """The sha256 of the fast planner's weights (the committed ones unless ``weights`` names others) and, for a
+    language slow planner with a local checkpoint, of its ``.safetensors`` files: what a run folder records."""
+    from pathlib import Path
+
+    from asscg.core.checkpoint import read_checkpoint_meta
+    from asscg.core.io import sha256_file
+
+    from .fastslow.adapter import DEFAULT_WEIGHTS
+
+    out: dict[str, str] = {}
+    weights = adapter_options.get("weights", DEFAULT_WEIGHTS)
+    if weights is not None:
+        out["fast_planner_sha256"] = read_checkpoint_meta(weights)["safetensors_sha256"]
+    slow = adapter_options.get("slow_planner")
+    if slow:
+        from .llm.planner import SlowPlannerSpec
+
+        spec = SlowPlannerSpec.from_dict(dict(slow))
+        if spec.kind != "deliberative" and spec.backend_config().kind == "local":
+            for f in sorted(Path(spec.backend_config().model_dir).glob("*.safetensors")):
+                out[f"slow_planner/{f.name}_sha256"] = sha256_file(f)
+    return out
 
 
 def _fast_slow(benchmark: Any = None, **options: Any):

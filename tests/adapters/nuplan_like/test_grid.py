@@ -70,9 +70,9 @@ def test_grid_refuses_a_folder_made_with_replaced_weights(tmp_path):
     opts = {"adapter_options": {"weights": str(tmp_path / "w")}}
     run_grid([], tmp_path / "grid", **opts)
     record = json.loads((tmp_path / "grid" / "grid_config.json").read_text())
-    assert len(record["weights_sha256"]) == 64
+    assert len(record["assets"]["fast_planner_sha256"]) == 64
     run_grid([], tmp_path / "grid", **opts)  # the same weights resume
     torch.manual_seed(1)
     save_fast_planner(tmp_path / "w", FastPlanner(FastPlannerConfig()))
-    with pytest.raises(ConfigError, match="weights_sha256.*new --out"):
+    with pytest.raises(ConfigError, match="assets.*new --out"):
         run_grid([], tmp_path / "grid", **opts)

@@ -26,13 +26,14 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from asscg.core.checkpoint import read_checkpoint_meta
 from asscg.core.config import ConfigError
 from asscg.core.data import read_table, write_table
 from asscg.core.executor import make_executor
 from asscg.core.io import atomic_write_json
 from asscg.core.protocols import Scenario
 from asscg.core.tasks import EpisodeTask, PolicySpec, SuiteRef, run_task
+
+from ..suite import adapter_assets
 
 STRIDES = (1, 3, 5, 10, 20, 50, 100)
 SCHEDULES = tuple(f"every_{k}" for k in STRIDES) + ("never", "first_then_cache")
@@ -106,17 +107,6 @@ def _check_record(out: Path, record: dict[str, Any]) -> None:
         atomic_write_json(path, record)
 
 
-def _weights_sha256(adapter: str | None, adapter_options: dict | None) -> str | None:
-    """The sha256 of the fast-slow adapter's weights (the committed ones unless ``weights`` names others), so a
-    folder made with weights since replaced is refused; ``None`` for another adapter or an untrained planner."""
-    if adapter is not None:
-        return None
-    from ..fastslow.adapter import DEFAULT_WEIGHTS
-
-    weights = (adapter_options or {}).get("weights", DEFAULT_WEIGHTS)
-    return None if weights is None else read_checkpoint_meta(weights)["safetensors_sha256"]
-
-
 def run_grid(scenes: Sequence[Scenario], out: str | Path, *, schedules: Sequence[str] = SCHEDULES,
              executor: str = "local", workers: int | None = 1, chunk: int = 18, suite_options: dict | None = None,
              adapter: str | None = None, runtime: dict | None = None,
@@ -131,7 +121,7 @@ def run_grid(scenes: Sequence[Scenario], out: str | Path, *, schedules: Sequence
                         "adapter_options": {k: str(v) if isinstance(v, Path) else v
                                             for k, v in (adapter_options or {}).items()},
                         "runtime": dict(runtime or {}),
-                        "weights_sha256": _weights_sha256(adapter, adapter_options)})
+                        "assets": None if adapter else adapter_assets(adapter_options or {})})
     parts = out / "parts"
     parts.mkdir(parents=True, exist_ok=True)
     done = {(r["scene_id"], r["schedule"]) for r in _read_parts(parts)}
