@@ -65,6 +65,35 @@ def test_rerun_resumes_without_recomputing(tiny_run):
     assert ckpt.stat().st_mtime_ns == mtime
 
 
+def test_rerun_evaluation_reads_finished_episodes(tiny_run, tmp_path, monkeypatch):
+    """A second evaluation of the same folder runs no episode and gives the same rows (timings included); a
+    retrained gate's row and a new row run again, the rest still come from the cache."""
+    import shutil
+
+    import torch
+
+    from asscg.core import pipeline
+    from asscg.core.tasks import load_gate, save_gate
+
+    out = tmp_path / "run"
+    shutil.copytree(tiny_run, out)
+    first = json.loads((out / "results.json").read_text())
+    assert len(list((out / "eval_episodes").glob("part-*.parquet"))) > 0
+    ran: list[str] = []
+    real = pipeline.run_task
+    monkeypatch.setattr(pipeline, "run_task", lambda task: ran.append(task.policy.name) or real(task))
+    args = ("eval", "--benchmark", "synthetic", "--out", str(out), "executor=serial", *TINY)
+    assert cli(*args) == 0
+    assert ran == [] and json.loads((out / "results.json").read_text())["rows"] == first["rows"]
+    model, meta = load_gate(out / "models" / "sft_seed0")
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(0.01)
+    save_gate(out / "models" / "sft_seed0", model, meta["action_space"])
+    assert cli(*args, "--policy", "always,every_7", "--learned", "sft", "--planner", "") == 0
+    assert sorted(set(ran)) == ["every_7", "sft"] and len(ran) == 2 * 4  # 4 test scenes each
+
+
 def test_bad_config_inputs_fail_clearly(tmp_path, capsys):
     out = str(tmp_path / "o")
     assert cli("eval", "--benchmark", "synthetic", "--out", out, "gate.widht=3") == 2

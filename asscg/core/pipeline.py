@@ -25,9 +25,11 @@ from typing import Any, Mapping, Sequence
 
 import torch
 
+from .. import __version__
 from .actions import ActionSpace
 from .config import save_resolved, to_dict
 from .data import RolloutWriter, completed_episode_ids, read_episodes
+from .episode_cache import EpisodeCache, task_key
 from .executor import Executor, WorkerError, make_executor
 from .gate import GateConfig, GateNetwork
 from .policies import MissingSignal, check_policy_name
@@ -220,6 +222,28 @@ class Run:
 
     def run(self, tasks: Sequence[EpisodeTask], desc: str) -> list[Any]:
         return self.executor.map(run_task, list(tasks), desc=desc)
+
+    def run_cached(self, tasks: Sequence[EpisodeTask], desc: str) -> list[EpisodeRecord]:
+        """``run`` for evaluation: episodes finished by an earlier command on this folder (same task, same gate
+        weights, same suite assets) come from ``OUT/eval_episodes``; the rest run in batches of
+        ``collect.chunk``, each stored as it finishes, so an interrupted evaluation resumes. Tasks that save
+        their per-frame episode files always run."""
+        cache = EpisodeCache(self.out / "eval_episodes")
+        context = {"assets": self.assets, "package_version": __version__}
+        keys = [None if t.save_episodes else task_key(t, context) for t in tasks]
+        out: list[EpisodeRecord | None] = [cache.get(k) if k in cache else None for k in keys]
+        todo = [i for i, ep in enumerate(out) if ep is None]
+        if len(todo) < len(tasks):
+            log.info("%s: %d of %d episodes from %s", desc, len(tasks) - len(todo), len(tasks), cache.root)
+        chunk = max(1, self.cfg.collect.chunk)
+        for j in range(0, len(todo), chunk):
+            idx = todo[j:j + chunk]
+            eps = self.executor.map(run_task, [tasks[i] for i in idx],
+                                    desc=desc if len(todo) <= chunk else f"{desc} {j}/{len(todo)}")
+            cache.put((keys[i], ep) for i, ep in zip(idx, eps) if keys[i] is not None)
+            for i, ep in zip(idx, eps):
+                out[i] = ep
+        return out
 
     def ckpt(self, row: str, seed: int) -> Path:
         return self.models_dir / f"{row}_seed{seed}"
@@ -524,7 +548,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         _, privileged = make_adapter(run.ref.name, run.ref.options, adapter)
         tasks = [run.task(PolicySpec("fixed", "never"), sc, seed=0, rollout=0, adapter=adapter, save=name)
                  for sc in scenes]
-        eps = run.run(tasks, f"eval {name}")
+        eps = run.run_cached(tasks, f"eval {name}")
         rows.append(_row(name, eps, run, privileged=privileged))
     for row in learned:
         stems = [(s, run.ckpt(row, s)) for s in run.cfg.train.seeds if run.ckpt(row, s).with_suffix(".json").exists()]
@@ -536,7 +560,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
             book.check(stem.name, SFT_KEYS if row == "sft" else RL_KEYS)
         tasks = [run.task(PolicySpec("learned", row, checkpoint=str(stem), allowed_actions=run.cfg.train.allowed_actions),
                           sc, seed=0, rollout=seed, save=row) for seed, stem in stems for sc in scenes]
-        eps = run.run(tasks, f"eval {row}")
+        eps = run.run_cached(tasks, f"eval {row}")
         for ep, task in zip(eps, tasks):
             ep.meta["train_seed"] = task.rollout
         rows.append(_row(row, eps, run, learned=True))
@@ -566,7 +590,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
             continue
         tasks = [run.task(spec, sc, seed=k, rollout=k, save=name) for k in range(n_seeds) for sc in scenes]
         try:
-            eps = run.run(tasks, f"eval {name}")
+            eps = run.run_cached(tasks, f"eval {name}")
         except WorkerError as exc:
             if not isinstance(exc.__cause__, MissingSignal):
                 raise

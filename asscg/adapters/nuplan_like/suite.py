@@ -43,16 +43,20 @@ def build_suite(options: NuplanLikeConfig) -> Suite:
 
 
 def adapter_assets(adapter_options: Mapping[str, Any]) -> dict[str, str]:
-    """The sha256 of the fast planner's weights (the committed ones unless ``weights`` names others) and, for a
-    language slow planner with a local checkpoint, of its ``.safetensors`` files: what a run folder records."""
+    """What a run folder records of the files and versions behind its episodes: the scene generator's and the
+    metric conventions' versions, the sha256 of the fast planner's weights (the committed ones unless ``weights``
+    names others) and, for a language slow planner with a local checkpoint, of its ``.safetensors`` files."""
     from pathlib import Path
 
     from asscg.core.checkpoint import read_checkpoint_meta
     from asscg.core.io import sha256_file
 
     from .fastslow.adapter import DEFAULT_WEIGHTS
+    from .metrics.score import METRIC_VERSION
+    from .world.scenarios import GENERATOR_VERSION
 
-    out: dict[str, str] = {}
+    # the scenes' generator and the metric conventions too: an episode of either's other version is another one
+    out: dict[str, str] = {"generator_version": GENERATOR_VERSION, "metric_version": METRIC_VERSION}
     weights = adapter_options.get("weights", DEFAULT_WEIGHTS)
     if weights is not None:
         out["fast_planner_sha256"] = read_checkpoint_meta(weights)["safetensors_sha256"]

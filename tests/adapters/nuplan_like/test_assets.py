@@ -24,16 +24,17 @@ def _run(out, weights, adapter=None):
 
 def test_assets_name_the_committed_or_given_weights(tmp_path):
     committed = read_checkpoint_meta(DEFAULT_WEIGHTS)["safetensors_sha256"]
-    assert adapter_assets({}) == {"fast_planner_sha256": committed}
+    versions = {"generator_version": "nl-3", "metric_version": "nm-2"}
+    assert adapter_assets({}) == {**versions, "fast_planner_sha256": committed}
     sha = _weights(tmp_path / "w", 0)
-    assert adapter_assets({"weights": str(tmp_path / "w")}) == {"fast_planner_sha256": sha}
-    assert adapter_assets({"weights": None}) == {}  # an untrained planner loads no file
+    assert adapter_assets({"weights": str(tmp_path / "w")}) == {**versions, "fast_planner_sha256": sha}
+    assert adapter_assets({"weights": None}) == versions  # an untrained planner loads no file
 
 
 def test_a_run_folder_refuses_replaced_weights(tmp_path):
     sha = _weights(tmp_path / "w", 0)
     run = _run(tmp_path / "run", tmp_path / "w")
-    assert run.assets == {"fast_planner_sha256": sha}
+    assert run.assets["fast_planner_sha256"] == sha
     run.stages.claim("schedules", SCHEDULE_KEYS, [])
     run.close()
     again = _run(tmp_path / "run", tmp_path / "w")  # the same weights: the stage is reused
