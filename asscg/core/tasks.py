@@ -160,12 +160,19 @@ def _stepper(suite: Suite, benchmark, adapter, policy, task, seed: int, rollout:
                           privileged=policy.privileged, forkable=suite.has(Capability.FORK))
 
 
-def run_task(task: EpisodeTask) -> EpisodeRecord | tuple[EpisodeRecord, EpisodeArrays | None]:
-    """Run one episode task. With ``keep_features`` returns the record (features stripped) and its arrays."""
+def run_task_here(task: EpisodeTask) -> tuple[EpisodeRecord, Suite]:
+    """Run one episode task in this process; returns its record and the suite, whose benchmark still holds the
+    episode's world until its next episode (e.g. to draw it)."""
     suite = task.suite.suite()
     adapter, _ = task.suite.adapter_and_privileged()
     policy = build_policy(task.policy, suite, task.salt, runtime_of(suite, task.runtime))
     ep = run_stepper(_stepper(suite, suite.benchmark, adapter, policy, task, task.seed, task.rollout).start(), policy)
+    return ep, suite
+
+
+def run_task(task: EpisodeTask) -> EpisodeRecord | tuple[EpisodeRecord, EpisodeArrays | None]:
+    """Run one episode task. With ``keep_features`` returns the record (features stripped) and its arrays."""
+    ep, suite = run_task_here(task)
     if task.save_episodes:
         suite.require(Capability.SAVE_EPISODE, "eval.save_episodes")
         suite.benchmark.save_episode(ep, task.save_episodes)  # the world of this process holds the states
@@ -200,5 +207,6 @@ def run_group_task(task: GroupTask) -> list:
     return out
 
 
-__all__ = ["PolicySpec", "SuiteRef", "EpisodeTask", "GroupTask", "run_task", "run_group_task", "save_gate",
+__all__ = ["PolicySpec", "SuiteRef", "EpisodeTask", "GroupTask", "run_task", "run_task_here", "run_group_task",
+           "save_gate",
            "load_gate", "build_policy"]

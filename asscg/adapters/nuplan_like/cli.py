@@ -181,3 +181,29 @@ def intervals(scene: Optional[list[str]] = typer.Option(None, "--scene", help="T
     stats = save(results, out, tau_perf)
     typer.echo(f"{stats['scenes_with_failure']}/{stats['n_scenes']} scenes with a failure interval "
                f"({100 * stats['fraction_with_failure']:.0f} %); wrote {out / 'intervals.json'}")
+
+
+@app.command()
+def qualitative(run_dir: Path = typer.Argument(..., help="a run folder (its config.yaml and models/)"),
+                scene: list[str] = typer.Option(..., "--scene", help="TYPE/SEED (repeatable; the paper shows 2)"),
+                out: Path = typer.Option(..., "--out", "-o", help="output PNG"),
+                row: str = typer.Option("sft_grpo", "--row", help="learned row whose gate is drawn"),
+                train_seed: int = typer.Option(0, "--train-seed", help="training seed of the gate"),
+                steps: str = typer.Option("0,10,30,50,70,90,100", "--steps", help="snapshot frames"),
+                threads: int = THREADS_OPT):
+    """The qualitative figure: top-down snapshots under always-Query and the gate, each with its action timeline."""
+    from .tools.qualitative import qualitative_figure
+
+    _setup(threads)
+    try:
+        frames = [int(s) for s in steps.split(",") if s.strip()]
+    except ValueError:
+        _fail(f"--steps must be comma-separated integers, got {steps!r}")
+    try:
+        summary = qualitative_figure(run_dir, [_scene_arg(s) for s in scene], out, row=row, train_seed=train_seed,
+                                     steps=frames)
+    except (FileNotFoundError, ValueError, RuntimeError) as exc:
+        _fail(str(exc))
+    for name, v in summary.items():
+        typer.echo(f"{name}: {v['score']:.2f}  {v['actions']}")
+    typer.echo(f"wrote {out}")

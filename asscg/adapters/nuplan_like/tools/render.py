@@ -57,6 +57,46 @@ def run_episode(scenario_type: str, seed: int, planner: str = "idm", n_frames: i
     return bench.world
 
 
+def draw_snapshot(ax, world, snap, view_m: float = 60.0, title: str | None = None) -> None:
+    """Draw one recorded frame ``snap`` of ``world`` on ``ax``, centred on the ego, ``view_m`` [m] each side."""
+    from matplotlib.patches import Polygon
+
+    ax.clear()
+    route = set(world.route_ids)
+    kinds = world.agent_kind
+    static = [type(v).__name__ == "StaticVehicle" for v in world.agents]
+    cx, cy = snap.ego_center
+    for g in world.lanes.values():
+        n = np.array([-np.sin(g.heading), np.cos(g.heading)]).T * g.width / 2
+        poly = np.concatenate([g.xy + n, (g.xy - n)[::-1]])
+        ax.add_patch(Polygon(poly, closed=True, fc="#d9d9d9" if g.lane_id not in route else "#bdbdbd",
+                             ec="#999999", lw=0.3, zorder=0))
+    for cw in world.setup.crosswalks:
+        ax.add_patch(Polygon(cw, closed=True, fc="none", ec="k", hatch="//", lw=0.5, zorder=1))
+    for idx, s_line, light in world.setup.stop_lines:
+        lane = world.road.network.get_lane(idx)
+        p, h = lane.position(s_line, 0.0), lane.heading_at(s_line)
+        n = np.array([-np.sin(h), np.cos(h)]) * lane.width_at(s_line) / 2
+        ax.plot(*np.stack([p - n, p + n]).T, color=LIGHT_COLORS[snap.lights.get(light, "green")], lw=3, zorder=2)
+    for m in range(len(world.agents)):
+        xy = snap.agent_xy[m]
+        if abs(xy[0] - cx) > view_m * 1.2 or abs(xy[1] - cy) > view_m * 1.2:
+            continue
+        color = "#ff7f0e" if kinds[m] == "pedestrian" else "#7f7f7f" if static[m] else "#1f77b4"
+        ax.add_patch(Polygon(_box(xy, snap.agent_heading[m], world.agent_length[m], world.agent_width[m]),
+                             closed=True, fc=color, ec="k", lw=0.4, zorder=3))
+    p = world.ego.params
+    ax.add_patch(Polygon(_box(snap.ego_center, snap.ego_heading, p.length, p.width), closed=True, fc="#d62728",
+                         ec="k", lw=0.6, zorder=4))
+    if snap.plan_xy is not None:
+        ax.plot(snap.plan_xy[:, 0], snap.plan_xy[:, 1], color="#d62728", lw=1.0, zorder=5)
+    ax.set_xlim(cx - view_m, cx + view_m)
+    ax.set_ylim(cy - view_m, cy + view_m)
+    ax.set_aspect("equal")
+    ax.set_title(title if title is not None else f"{world.scene_id}  frame {snap.frame}  v={snap.ego_speed:.1f} m/s",
+                 fontsize=8)
+
+
 def render_world(world, out: str | Path, fps: int = 10, view_m: float = 60.0, every: int = 1) -> Path:
     """Write the recorded frames (0..end) of ``world`` to ``out`` (.gif or .mp4)."""
     import matplotlib
@@ -64,47 +104,13 @@ def render_world(world, out: str | Path, fps: int = 10, view_m: float = 60.0, ev
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib import animation
-    from matplotlib.patches import Polygon
 
     out = Path(out)
     snaps = world.episode_snapshots()[::every]
     fig, ax = plt.subplots(figsize=(6, 6), dpi=80)
-    route = set(world.route_ids)
-    kinds = world.agent_kind
-    static = [type(v).__name__ == "StaticVehicle" for v in world.agents]
 
     def draw(i):
-        ax.clear()
-        snap = snaps[i]
-        cx, cy = snap.ego_center
-        for g in world.lanes.values():
-            n = np.array([-np.sin(g.heading), np.cos(g.heading)]).T * g.width / 2
-            poly = np.concatenate([g.xy + n, (g.xy - n)[::-1]])
-            ax.add_patch(Polygon(poly, closed=True, fc="#d9d9d9" if g.lane_id not in route else "#bdbdbd",
-                                 ec="#999999", lw=0.3, zorder=0))
-        for cw in world.setup.crosswalks:
-            ax.add_patch(Polygon(cw, closed=True, fc="none", ec="k", hatch="//", lw=0.5, zorder=1))
-        for idx, s_line, light in world.setup.stop_lines:
-            lane = world.road.network.get_lane(idx)
-            p, h = lane.position(s_line, 0.0), lane.heading_at(s_line)
-            n = np.array([-np.sin(h), np.cos(h)]) * lane.width_at(s_line) / 2
-            ax.plot(*np.stack([p - n, p + n]).T, color=LIGHT_COLORS[snap.lights.get(light, "green")], lw=3, zorder=2)
-        for m in range(len(world.agents)):
-            xy = snap.agent_xy[m]
-            if abs(xy[0] - cx) > view_m * 1.2 or abs(xy[1] - cy) > view_m * 1.2:
-                continue
-            color = "#ff7f0e" if kinds[m] == "pedestrian" else "#7f7f7f" if static[m] else "#1f77b4"
-            ax.add_patch(Polygon(_box(xy, snap.agent_heading[m], world.agent_length[m], world.agent_width[m]),
-                                 closed=True, fc=color, ec="k", lw=0.4, zorder=3))
-        p = world.ego.params
-        ax.add_patch(Polygon(_box(snap.ego_center, snap.ego_heading, p.length, p.width), closed=True, fc="#d62728",
-                             ec="k", lw=0.6, zorder=4))
-        if snap.plan_xy is not None:
-            ax.plot(snap.plan_xy[:, 0], snap.plan_xy[:, 1], color="#d62728", lw=1.0, zorder=5)
-        ax.set_xlim(cx - view_m, cx + view_m)
-        ax.set_ylim(cy - view_m, cy + view_m)
-        ax.set_aspect("equal")
-        ax.set_title(f"{world.scene_id}  frame {snap.frame}  v={snap.ego_speed:.1f} m/s", fontsize=8)
+        draw_snapshot(ax, world, snaps[i], view_m)
         ax.tick_params(labelsize=6)
 
     # plan_xy of a snapshot is the plan that led to it; shift so each frame shows the plan being followed
