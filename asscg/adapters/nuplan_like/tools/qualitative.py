@@ -37,7 +37,7 @@ def _episode_and_world(cfg, scenario: Scenario, policy):
 
 
 def qualitative_figure(run_dir: str | Path, scenes: Sequence[Scenario], out: str | Path, *, row: str = "sft_grpo",
-                       train_seed: int = 0, steps: Sequence[int] = PAPER_STEPS, view_m: float = 40.0) -> dict:
+                       train_seed: int = 0, steps: Sequence[int] = PAPER_STEPS, view_m: float = 30.0) -> dict:
     """Draw ``scenes`` under always-Query and under the run's learned ``row`` (checkpoint
     ``RUN/models/<row>_seed<train_seed>``) into the PNG ``out``; returns each episode's score and action counts.
 
@@ -67,8 +67,8 @@ def qualitative_figure(run_dir: str | Path, scenes: Sequence[Scenario], out: str
                 (row, PolicySpec("learned", row, checkpoint=str(stem), allowed_actions=cfg.train.allowed_actions))]
     steps = [int(s) for s in steps]
     n_rows = len(scenes) * len(policies)
-    fig = plt.figure(figsize=(1.9 * len(steps), 2.35 * n_rows), dpi=110)
-    grid = fig.add_gridspec(2 * n_rows, len(steps), height_ratios=[1.0, 0.12] * n_rows, hspace=0.35, wspace=0.05)
+    fig = plt.figure(figsize=(1.9 * len(steps), 1.45 * n_rows), dpi=130)
+    grid = fig.add_gridspec(2 * n_rows, len(steps), height_ratios=[1.0, 0.16] * n_rows, hspace=0.8, wspace=0.05)
     summary: dict = {}
     for i, sc in enumerate(scenes):
         for j, (name, spec) in enumerate(policies):
@@ -80,10 +80,13 @@ def qualitative_figure(run_dir: str | Path, scenes: Sequence[Scenario], out: str
             r = 2 * (i * len(policies) + j)
             for k, step in enumerate(steps):
                 ax = fig.add_subplot(grid[r, k])
-                draw_snapshot(ax, world, snaps[step], view_m, title=f"t={step}" if k else
-                              f"{sc.scene_id}\n{name}: {ep.score:.1f}   t={step}")
+                draw_snapshot(ax, world, snaps[step], view_m, title=f"t={step}")
+                cy = snaps[step].ego_center[1]  # the roads run along x: a wide strip shows more of them
+                ax.set_ylim(cy - 0.4 * view_m, cy + 0.4 * view_m)
                 ax.set_xticks([])
                 ax.set_yticks([])
+                if k == 0:
+                    ax.set_ylabel(f"{sc.scene_id.replace('/', chr(10))}\n{name}: {ep.score:.1f}", fontsize=6)
             acts = [names[f.action] for f in ep.frames]
             tl = fig.add_subplot(grid[r + 1, :])
             tl.bar(np.arange(len(acts)), 1.0, width=1.0, color=[ACTION_COLORS.get(a, "k") for a in acts])
@@ -93,7 +96,6 @@ def qualitative_figure(run_dir: str | Path, scenes: Sequence[Scenario], out: str
             tl.set_yticks([])
             tl.tick_params(labelsize=6)
             counts = {a: acts.count(a) for a in names}
-            tl.set_ylabel(name, fontsize=6, rotation=0, ha="right", va="center")
             summary[f"{sc.scene_id}/{name}"] = {"score": ep.score, "actions": counts}
     handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in ACTION_COLORS.values()]
     fig.legend(handles, list(ACTION_COLORS), loc="lower center", ncol=3, fontsize=7, frameon=False)
