@@ -106,7 +106,9 @@ def test_slow_failure_falls_back_and_loop_continues(suite):
 
 
 def test_timeout_falls_back(suite):
-    adapter = CountingAdapter(suite.adapter, sleep_s=0.05)
+    # the call sleeps 30x the timeout: a main thread descheduled on a loaded machine still waits past the timeout
+    # before the call returns
+    adapter = CountingAdapter(suite.adapter, sleep_s=0.3)
     ep = run_episode(suite.benchmark, adapter, make_policy("every_10"), _scene(suite),
                      runtime=RuntimeConfig(timeout_s=0.01))
     assert not ep.failed
