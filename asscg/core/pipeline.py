@@ -195,6 +195,7 @@ class Run:
         self.executor = executor or make_executor(cfg.executor, cfg.workers)
         self.models_dir = self.out / "models"
         self.stages = StageBook(self.out, stage_config(self.cfg, self.assets), force)
+        self._episodes: EpisodeCache | None = None
         save_resolved(self.cfg, self.out)
 
     def close(self) -> None:
@@ -228,7 +229,9 @@ class Run:
         weights, same suite assets) come from ``OUT/eval_episodes``; the rest run in batches of
         ``collect.chunk``, each stored as it finishes, so an interrupted evaluation resumes. Tasks that save
         their per-frame episode files always run."""
-        cache = EpisodeCache(self.out / "eval_episodes")
+        if self._episodes is None:  # read once per run: every row's evaluation looks its episodes up here
+            self._episodes = EpisodeCache(self.out / "eval_episodes")
+        cache = self._episodes
         context = {"assets": self.assets, "package_version": __version__}
         keys = [None if t.save_episodes else task_key(t, context) for t in tasks]
         out: list[EpisodeRecord | None] = [cache.get(k) if k in cache else None for k in keys]
