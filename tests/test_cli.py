@@ -250,3 +250,24 @@ def test_rl_updates_of_several_seeds_in_workers_match_one_by_one_in_process(tmp_
     for name in made:
         local, serial = (tmp_path / d / "models" / name for d in ("local", "serial"))
         assert local.read_bytes() == serial.read_bytes(), name
+    # round 0 rolls out each seed's SFT gate: collected once per seed and shared by both algorithms
+    logs = sorted(p.name for p in (tmp_path / "local" / "logs").iterdir() if p.name != "schedules")
+    assert logs == ["sft_grpo_seed0_round1", "sft_grpo_seed1_round1", "sft_ppo_seed0_round1", "sft_ppo_seed1_round1",
+                    "sft_seed0_round0", "sft_seed1_round0"]
+
+
+def test_shared_first_round_rollouts_survive_an_rl_change(tmp_path):
+    """The shared round-0 behaviour log depends on the SFT gate and the behaviour policy, not on the RL settings:
+    retraining with another lambda_call under --force reuses it and replaces only the RL gates."""
+    from asscg.core.data import completed_episode_ids
+
+    out = tmp_path / "r"
+    assert cli("train-rl", "--benchmark", "synthetic", "--out", str(out), "executor=serial", *TINY,
+               "train.algos=[grpo,ppo]") == 0
+    shared = out / "logs" / "sft_seed0_round0"
+    before = {p.name: p.stat().st_mtime_ns for p in shared.iterdir()}
+    assert len(completed_episode_ids(shared)) == 4 * 2  # 4 train scenes x 2 rollouts, once for both algorithms
+    grpo = (out / "models" / "sft_grpo_seed0.safetensors").read_bytes()
+    assert cli("train-rl", "--out", str(out), "rl.lambda_call=0.5", "--force") == 0
+    assert {p.name: p.stat().st_mtime_ns for p in shared.iterdir()} == before
+    assert (out / "models" / "sft_grpo_seed0.safetensors").read_bytes() != grpo

@@ -38,7 +38,7 @@ from .records import EpisodeArrays, EpisodeRecord
 from .report import aggregate, flag_collapse, write_results
 from .runtime import RuntimeConfig
 from .sampling import BehaviourConfig
-from .stages import RL_KEYS, SCHEDULE_KEYS, SFT_KEYS, StageBook
+from .stages import BEHAVIOUR_KEYS, RL_KEYS, SCHEDULE_KEYS, SFT_KEYS, StageBook
 from .suite import make_adapter, make_suite, resolved_options
 from .tasks import EpisodeTask, GroupTask, PolicySpec, SuiteRef, load_gate, run_group_task, run_task, save_gate
 from .train.rl import RLConfig, train_rl
@@ -420,16 +420,22 @@ def train_rl_stages(run: Run, algos: Sequence[str], seeds: Sequence[int]) -> dic
     The pairs advance in lockstep, round by round: each pair's behaviour rollouts run through the executor (in
     parallel over scenes), then every pair's update of that round runs as one job of a single executor call, so
     the updates of different seeds and algorithms use all workers (one by one, an update leaves all but one core
-    idle). Each update is seeded by its own config; the order in which they run does not change any result."""
+    idle). Each update is seeded by its own config; the order in which they run does not change any result.
+
+    Round 0 rolls out the seed's SFT gate with the same rollout seeds whatever the algorithm, so its episodes are
+    the same for GRPO and PPO: they are collected once per seed (``logs/sft_seed{S}_round0``) and both train on
+    them, which halves the behaviour rollouts of a one-round run."""
     pending: list[tuple[str, int]] = []
     finals: dict[tuple[str, int], Path] = {}
     for algo in algos:
         for seed in seeds:
             row = f"sft_{algo}"
             final = run.ckpt(row, seed)
+            shared = _behaviour_log(run, row, seed, 0)
+            run.stages.claim(shared.name, BEHAVIOUR_KEYS, [shared])
             rounds = [p for r in range(max(run.cfg.train.rounds, _last_round(run, row, seed) + 1))
-                      for p in _checkpoint_files(run.ckpt(f"{row}_round{r}", seed))
-                      + [run.out / "logs" / f"{row}_seed{seed}_round{r}"]]
+                      for p in _checkpoint_files(run.ckpt(f"{row}_round{r}", seed)) + [_behaviour_log(run, row, seed, r)]
+                      if p != shared]
             run.stages.claim(final.name, RL_KEYS, _checkpoint_files(final) + rounds)
             finals[(algo, seed)] = final
             if not final.with_suffix(".json").exists():
@@ -443,9 +449,9 @@ def train_rl_stages(run: Run, algos: Sequence[str], seeds: Sequence[int]) -> dic
             if stem.with_suffix(".json").exists():
                 continue
             start = run.ckpt(f"{row}_round{r - 1}", seed) if r else run.ckpt("sft", seed)
-            ids = collect_behaviour(run, start, row, seed, r, load=False)
+            ids = collect_behaviour(run, start, row if r else "sft", seed, r, load=False)
             jobs.append(RLRoundJob(str(start), str(run.ckpt("sft", seed)),
-                                   str(run.out / "logs" / f"{row}_seed{seed}_round{r}"), tuple(ids), str(stem),
+                                   str(_behaviour_log(run, row, seed, r)), tuple(ids), str(stem),
                                    dataclasses.replace(run.cfg.rl, algo=algo, seed=seed * 100 + r),
                                    run.space.costly, run.space, {"row": row, "seed": seed, "round": r}))
         if jobs:
@@ -460,6 +466,11 @@ def train_rl_stages(run: Run, algos: Sequence[str], seeds: Sequence[int]) -> dic
                   {**{k: meta[k] for k in ("train_stats", "rl") if k in meta}, "row": row, "seed": seed,
                    "rounds": run.cfg.train.rounds})
     return finals
+
+
+def _behaviour_log(run: Run, row: str, seed: int, round_idx: int) -> Path:
+    """The behaviour log one (row, seed) trains on in ``round_idx``; round 0's is shared by every algorithm."""
+    return run.out / "logs" / (f"sft_seed{seed}_round0" if round_idx == 0 else f"{row}_seed{seed}_round{round_idx}")
 
 
 def _checkpoint_files(stem: Path) -> list[Path]:

@@ -23,7 +23,9 @@ STAGES_FILE = "stages.json"
 #: keys of the ones it builds on, so a change upstream invalidates everything downstream.
 SCHEDULE_KEYS = ("benchmark", "runtime", "collect.split", "collect.strides", "collect.max_per_type")
 SFT_KEYS = SCHEDULE_KEYS + ("gate", "sft")
-RL_KEYS = SFT_KEYS + ("rl", "behaviour", "collect.rollouts", "train.rounds", "train.allowed_actions")
+#: The first RL round's behaviour rollouts come from the SFT gate alone, so every algorithm shares them.
+BEHAVIOUR_KEYS = SFT_KEYS + ("behaviour", "collect.rollouts", "train.allowed_actions")
+RL_KEYS = BEHAVIOUR_KEYS + ("rl", "train.rounds")
 
 
 class StageMismatch(ValueError):
