@@ -271,3 +271,19 @@ def test_shared_first_round_rollouts_survive_an_rl_change(tmp_path):
     assert cli("train-rl", "--out", str(out), "rl.lambda_call=0.5", "--force") == 0
     assert {p.name: p.stat().st_mtime_ns for p in shared.iterdir()} == before
     assert (out / "models" / "sft_grpo_seed0.safetensors").read_bytes() != grpo
+
+
+def test_eval_runtime_probe_runs_trained_gates_under_delayed_queries(tiny_run, tmp_path):
+    """eval.runtime evaluates the gates trained under ``runtime`` with every Query landing later (the paper's
+    delayed-query probe): the gates are accepted, the rows change, the results say which runtime made them."""
+    out = tmp_path / "delayed"
+    assert cli("eval", "--config", str(tiny_run / "config.yaml"), "--out", str(out), "--models", str(tiny_run),
+               "--policy", "always", "--learned", "sft_grpo", "executor=serial",
+               "eval.runtime={mode: delayed, delay_frames: 3}") == 0
+    probe = json.loads((out / "results.json").read_text())
+    base = {r["policy"]: r for r in json.loads((tiny_run / "results.json").read_text())["rows"]}
+    rows = {r["policy"]: r for r in probe["rows"]}
+    assert probe["meta"]["runtime"] == {"mode": "delayed", "delay_frames": 3}
+    assert set(rows) == {"always", "sft_grpo"}
+    assert rows["always"]["score"] != pytest.approx(base["always"]["score"])
+    assert "runtime" not in json.loads((tiny_run / "results.json").read_text())["meta"]

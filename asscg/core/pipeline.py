@@ -18,6 +18,7 @@ with ``force``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -132,6 +133,9 @@ class EvalConfig:
         also_splits: further splits the demo evaluates after ``split``, into ``results_<split>.json``.
         note: one line printed under the results table and kept in ``results.json``'s meta (a quick preset says
             there what its full preset reaches, and with which command).
+        runtime: the slow-execution settings every evaluation episode runs under, when they differ from the
+            ``runtime`` the gates were trained with: a probe such as every Query delayed by 3 frames
+            (``eval.runtime={mode: delayed, delay_frames: 3}``). None = ``runtime``. Recorded in the results' meta.
     """
 
     split: str | None = None
@@ -145,6 +149,7 @@ class EvalConfig:
     save_episodes: bool = False
     also_splits: tuple[str, ...] = ()
     note: str = ""
+    runtime: RuntimeConfig | None = None
 
 
 @dataclass
@@ -214,12 +219,14 @@ class Run:
         return out
 
     def task(self, policy: PolicySpec, scenario: Scenario, seed: int, rollout: int, *, keep: bool = False,
-             salt: int = 3, adapter: str | None = None, save: str = "") -> EpisodeTask:
-        """``save``: a row name; with ``eval.save_episodes`` its episodes go to ``OUT/episodes/<row>/``."""
+             salt: int = 3, adapter: str | None = None, save: str = "",
+             runtime: RuntimeConfig | None = None) -> EpisodeTask:
+        """``save``: a row name; with ``eval.save_episodes`` its episodes go to ``OUT/episodes/<row>/``.
+        ``runtime``: the episode's slow-execution settings (None = the run's ``runtime``)."""
         episodes = str(self.out / "episodes" / save) if save and self.cfg.eval.save_episodes else ""
         ref = self.ref if adapter is None else dataclasses.replace(self.ref, adapter=adapter)
-        return EpisodeTask(ref, policy, scenario, seed, rollout, runtime_changes(self.cfg.runtime), keep, salt,
-                           episodes)
+        return EpisodeTask(ref, policy, scenario, seed, rollout, runtime_changes(runtime or self.cfg.runtime), keep,
+                           salt, episodes)
 
     def run(self, tasks: Sequence[EpisodeTask], desc: str) -> list[Any]:
         return self.executor.map(run_task, list(tasks), desc=desc)
@@ -547,6 +554,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
     e = run.cfg.eval
     split = split or e.split or run.suite.splits.test
     scenes = run.scenarios(split, e.max_per_type)
+    make_task = functools.partial(run.task, runtime=e.runtime)  # every row under the evaluation's runtime
     if policies is None:  # the configured rows plus the suite's own (privileged) policies, e.g. an optimum
         policies = list(e.policies) + [p for p in run.suite.extra_policies if p not in e.policies]
     policies = list(policies)
@@ -560,7 +568,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
     for name in planners:
         adapter = f"planner:{name}"
         _, privileged = make_adapter(run.ref.name, run.ref.options, adapter)
-        tasks = [run.task(PolicySpec("fixed", "never"), sc, seed=0, rollout=0, adapter=adapter, save=name)
+        tasks = [make_task(PolicySpec("fixed", "never"), sc, seed=0, rollout=0, adapter=adapter, save=name)
                  for sc in scenes]
         eps = run.run_cached(tasks, f"eval {name}")
         rows.append(_row(name, eps, run, privileged=privileged))
@@ -572,7 +580,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         for _, stem in stems:  # fail here, with the mismatch named, rather than inside a worker
             check_gate(run, stem)
             book.check(stem.name, SFT_KEYS if row == "sft" else RL_KEYS)
-        tasks = [run.task(PolicySpec("learned", row, checkpoint=str(stem), allowed_actions=run.cfg.train.allowed_actions),
+        tasks = [make_task(PolicySpec("learned", row, checkpoint=str(stem), allowed_actions=run.cfg.train.allowed_actions),
                           sc, seed=0, rollout=seed, save=row) for seed, stem in stems for sc in scenes]
         eps = run.run_cached(tasks, f"eval {row}")
         for ep, task in zip(eps, tasks):
@@ -602,7 +610,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
             eps = evaluated[share][1]
             rows.append(_row(name, eps, run))
             continue
-        tasks = [run.task(spec, sc, seed=k, rollout=k, save=name) for k in range(n_seeds) for sc in scenes]
+        tasks = [make_task(spec, sc, seed=k, rollout=k, save=name) for k in range(n_seeds) for sc in scenes]
         try:
             eps = run.run_cached(tasks, f"eval {name}")
         except WorkerError as exc:
@@ -630,6 +638,8 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
             **({"skipped_rows": skipped} if skipped else {})}
     if e.note:
         meta["note"] = e.note
+    if e.runtime is not None:
+        meta["runtime"] = runtime_changes(e.runtime)
     results = {"benchmark": run.cfg.benchmark.name, "split": split, "rows": rows, "meta": meta}
     write_results(run.out / out_name, run.cfg.benchmark.name, split, rows, meta)
     return results
