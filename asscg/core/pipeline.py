@@ -353,7 +353,13 @@ def train_sft_stage(run: Run, schedules: list[EpisodeArrays], seed: int) -> Path
     run.stages.claim(stem.name, SFT_KEYS, _checkpoint_files(stem))
     if stem.with_suffix(".json").exists():
         return stem
-    labels = best_schedule_labels(schedules, run.space.costly)
+    c = run.cfg.sft
+    labels = best_schedule_labels(schedules, run.space.costly, null_action=run.space.null if c.null_last_on_tie else None,
+                                  skip_uninformative=c.skip_uninformative)
+    if not labels:
+        raise ValueError(f"sft: no training scene is labelled: every one of the {len(schedules)} schedule episodes "
+                         "ties with the others of its scene (sft.skip_uninformative=true leaves such scenes out)")
+    log.info("sft: %d labelled scenes", len(labels))
     model = _new_gate(run, seed)
     stats = train_sft(model, labels, dataclasses.replace(run.cfg.sft, seed=seed), progress=True)
     save_gate(stem, model, run.space, {"row": "sft", "seed": seed, "sft": to_dict(run.cfg.sft),

@@ -120,3 +120,20 @@ def test_sft_masks_forced_frames_and_is_deterministic():
         assert torch.equal(p1, p2)
     s3 = train_sft(copy.deepcopy(m0), eps, SFTConfig(epochs=2, batch_size=4, seed=8))
     assert s3.loss != s1.loss  # the seed drives the shuffling
+
+
+def test_best_schedule_labels_null_last_and_uninformative_scenes():
+    never = episode([2, 2, 2], scene="x", policy="never", score=80.0)
+    sparse = episode([0, 1, 1], scene="x", policy="every_100", score=80.0)
+    dense = episode([0, 0, 0], scene="x", policy="every_1", score=80.0)
+    # the plain tie-break takes the fewest queries: Never, i.e. DROP on every labelled frame
+    assert best_schedule_labels([dense, sparse, never])[0].policy == "never"
+    # null last: a tie with Never does not say the guidance harmed; the sparsest schedule that keeps it wins
+    assert best_schedule_labels([dense, sparse, never], null_action=2)[0].policy == "every_100"
+    # Never strictly best still labels DROP
+    worse = episode([0, 1, 1], scene="x", policy="every_100", score=79.0)
+    assert best_schedule_labels([worse, never], null_action=2)[0].policy == "never"
+    flat = [episode([0, 1, 1], scene="y", policy=p, score=0.0) for p in ("every_5", "never")]
+    kept = best_schedule_labels([dense, sparse, never, worse, *flat], null_action=2, skip_uninformative=True)
+    assert [x.scene_id for x in kept] == ["x"]
+    assert [x.scene_id for x in best_schedule_labels([dense, *flat])] == ["x", "y"]

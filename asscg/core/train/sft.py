@@ -39,6 +39,13 @@ class SFTConfig:
             root, which keeps a class that only a few scenes label -- e.g. DROP from two Never-best scenes of 48 --
             from outweighing the frequent ones tenfold; 0: unweighted).
         seed: seeds torch (inside a forked RNG) and the shuffling.
+        null_last_on_tie: among a scene's equally scored schedules, prefer those that never show the fast planner
+            the null vector (the action space's ``null``, e.g. DROP) before counting costly actions. In a
+            deterministic closed-loop world many scenes score the same under Never as under sparse querying;
+            with the plain tie-break (fewer costly actions first) each such tie labels every frame DROP, although
+            it shows only that the guidance did not matter there, not that it harmed. False: the plain tie-break.
+        skip_uninformative: leave out of the labels the scenes on which every schedule scores the same: their
+            label would be the tie-break alone.
     """
 
     lr: float = 3e-4
@@ -51,6 +58,8 @@ class SFTConfig:
     class_balance: bool = True
     class_balance_power: float = 1.0
     seed: int = 0
+    null_last_on_tie: bool = False
+    skip_uninformative: bool = False
 
     def __post_init__(self):
         checks = {
@@ -92,21 +101,33 @@ class SFTStats:
     n_steps: int = 0
 
 
-def best_schedule_labels(episodes: Sequence[EpisodeArrays], cost_action: int = 0) -> list[EpisodeArrays]:
-    """The label episode of each scene: the highest score, then fewer costly actions (``cost_action``: the
-    action space's ``costly``, QUERY or SLOW), then the policy name.
+def best_schedule_labels(episodes: Sequence[EpisodeArrays], cost_action: int = 0, *, null_action: int | None = None,
+                         skip_uninformative: bool = False) -> list[EpisodeArrays]:
+    """The label episode of each scene: the highest score, then (with ``null_action``) fewer frames of the null
+    action, then fewer costly actions (``cost_action``: the action space's ``costly``, QUERY or SLOW), then the
+    policy name.
 
-    Returns one episode per ``scene_id``, sorted by scene id.
+    Args:
+        null_action: the action space's ``null`` (e.g. DROP) to rank last among equal scores
+            (``SFTConfig.null_last_on_tie``); None ranks by costly actions alone.
+        skip_uninformative: leave out scenes whose episodes all have the same score (nothing to learn from the
+            choice between them).
+
+    Returns one episode per kept ``scene_id``, sorted by scene id.
     """
     best: dict[str, EpisodeArrays] = {}
+    scores: dict[str, set[float]] = {}
 
     def key(e: EpisodeArrays):
-        return (-e.score, int(np.sum(e.action == cost_action)), e.policy, e.episode_id)
+        n_null = 0 if null_action is None else int(np.sum(e.action == null_action))
+        return (-e.score, n_null, int(np.sum(e.action == cost_action)), e.policy, e.episode_id)
 
     for e in episodes:
+        scores.setdefault(e.scene_id, set()).add(float(e.score))
         if e.scene_id not in best or key(e) < key(best[e.scene_id]):
             best[e.scene_id] = e
-    return [best[s] for s in sorted(best)]
+    keep = [s for s in sorted(best) if not (skip_uninformative and len(scores[s]) == 1)]
+    return [best[s] for s in keep]
 
 
 def label_mask(ep: EpisodeArrays) -> np.ndarray:
