@@ -131,15 +131,15 @@ def train_sft_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benc
                   executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT, force: bool = FORCE_OPT,
                   overrides: Optional[list[str]] = OVERRIDES):
     """SFT of one gate per training seed on the best fixed schedule of each scene (collects it if missing)."""
-    from .core.pipeline import collect_schedules, train_sft_stage
+    from .core.pipeline import collect_schedules, train_sft_stages
 
     cfg = _pipeline_config(config, benchmark, executor, overrides, out=out)
     _setup(threads)
     run = _run(cfg, out, force)
     try:
-        schedules = collect_schedules(run)
-        for seed in cfg.train.seeds:
-            typer.echo(f"sft seed {seed}: {train_sft_stage(run, schedules, seed)}")
+        collect_schedules(run)
+        for seed, stem in train_sft_stages(run, cfg.train.seeds).items():
+            typer.echo(f"sft seed {seed}: {stem}")
     finally:
         run.close()
 
@@ -149,17 +149,13 @@ def train_rl_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, bench
                  executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT, force: bool = FORCE_OPT,
                  overrides: Optional[list[str]] = OVERRIDES):
     """Rounds of behaviour rollouts + offline RL from the SFT gates, for each of ``train.algos`` (grpo, ppo)."""
-    from .core.pipeline import collect_schedules, train_rl_stages, train_sft_stage
+    from .core.pipeline import train_rl_stages, train_sft_stages
 
     cfg = _pipeline_config(config, benchmark, executor, overrides, out=out)
     _setup(threads)
     run = _run(cfg, out, force)
     try:
-        schedules = None
-        for seed in cfg.train.seeds:
-            if not run.ckpt("sft", seed).with_suffix(".json").exists():
-                schedules = schedules or collect_schedules(run)
-                train_sft_stage(run, schedules, seed)
+        train_sft_stages(run, cfg.train.seeds)  # a gate of another SFT configuration is refused, not trained on
         for (a, seed), final in train_rl_stages(run, cfg.train.algos, cfg.train.seeds).items():
             typer.echo(f"{a} seed {seed}: {final}")
     finally:

@@ -287,3 +287,17 @@ def test_eval_runtime_probe_runs_trained_gates_under_delayed_queries(tiny_run, t
     assert set(rows) == {"always", "sft_grpo"}
     assert rows["always"]["score"] != pytest.approx(base["always"]["score"])
     assert "runtime" not in json.loads((tiny_run / "results.json").read_text())["meta"]
+
+
+def test_train_rl_refuses_an_sft_gate_of_another_sft_configuration(tmp_path, capsys):
+    """train-rl trains on the folder's SFT gates only if they were made with this config's sft section: else it
+    refuses (naming the key), and under --force retrains them before the behaviour rollouts."""
+    out = tmp_path / "r"
+    assert cli("train-rl", "--benchmark", "synthetic", "--out", str(out), "executor=serial", *TINY,
+               "train.algos=[grpo]") == 0
+    sft = (out / "models" / "sft_seed0.safetensors").read_bytes()
+    capsys.readouterr()
+    assert cli("train-rl", "--out", str(out), "sft.label_smoothing=0.2") == 2
+    assert "'sft_seed0' cannot be reused" in capsys.readouterr().err
+    assert cli("train-rl", "--out", str(out), "sft.label_smoothing=0.2", "--force") == 0
+    assert (out / "models" / "sft_seed0.safetensors").read_bytes() != sft

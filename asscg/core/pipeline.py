@@ -497,10 +497,23 @@ def _last_round(run: Run, row: str, seed: int) -> int:
     return max(found, default=-1)
 
 
+def train_sft_stages(run: Run, seeds: Sequence[int]) -> dict[int, Path]:
+    """Stage 2 for every seed: each SFT gate is checked against this configuration first (refused, or under
+    ``force`` retrained, when its record differs); the schedules are read or collected only if a gate must be
+    trained. Returns the checkpoint stem per seed."""
+    schedules = None
+    stems = {}
+    for seed in seeds:
+        stem = stems[seed] = run.ckpt("sft", seed)
+        run.stages.claim(stem.name, SFT_KEYS, _checkpoint_files(stem))
+        if not stem.with_suffix(".json").exists():
+            schedules = collect_schedules(run) if schedules is None else schedules
+            train_sft_stage(run, schedules, seed)
+    return stems
+
+
 def train_all(run: Run) -> None:
-    schedules = collect_schedules(run)
-    for seed in run.cfg.train.seeds:
-        train_sft_stage(run, schedules, seed)
+    train_sft_stages(run, run.cfg.train.seeds)
     train_rl_stages(run, run.cfg.train.algos, run.cfg.train.seeds)
 
 
