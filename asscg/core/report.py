@@ -2,7 +2,9 @@
 
 A row (one policy on one split) has the fields ``policy, score, components, query_rate, avg_query_interval,
 action_ratio, latency_ms_per_frame, per_type, n_scenes`` plus ``score_std`` and ``seeds`` for rows averaged
-over training seeds, ``gate_ms_per_frame``, ``slow_calls_per_scene``, ``n_failed`` and ``failures``.
+over training seeds, ``gate_ms_per_frame``, ``slow_calls_per_scene``, ``n_failed`` and ``failures``;
+``per_type_action_ratio`` (each scenario type's share of frames per action) and ``episode_share_with_action``
+(the share of episodes that apply an action at least once, e.g. how many episodes DROP at all).
 Timing fields (``*_ms_*``) are measured wall-clock times and differ between runs; every other field is a pure
 function of the seeds. Learned rows also carry ``collapsed``: the action the gate applies on at least 99 % of the
 frames (``flag_collapse``, which also logs a warning), else None.
@@ -68,8 +70,11 @@ def aggregate(policy: str, episodes: Sequence[EpisodeRecord], action_names: Sequ
         for k, v in ep.result.components.items():
             comps[k].append(float(v))
     per_type: dict[str, list[float]] = defaultdict(list)
+    type_episodes: dict[str, list[EpisodeRecord]] = defaultdict(list)
     for ep in episodes:
         per_type[ep.scenario_type].append(ep.score)
+        type_episodes[ep.scenario_type].append(ep)
+    used = [_action_counts([ep], len(action_names)) > 0 for ep in episodes]
     slow_times = [f.slow_s for f in frames if f.slow_s > 0]
     row = {
         "policy": policy,
@@ -88,6 +93,10 @@ def aggregate(policy: str, episodes: Sequence[EpisodeRecord], action_names: Sequ
         "slow_ms_per_call": 1000.0 * _mean(slow_times) if slow_times else 0.0,
         "slow_calls_per_scene": n_slow / max(len(episodes), 1),
         "per_type": {k: _mean(v) for k, v in sorted(per_type.items())},
+        "per_type_action_ratio": {k: _ratio(_action_counts(v, len(action_names)), action_names)
+                                  for k, v in sorted(type_episodes.items())},
+        "episode_share_with_action": {name: float(np.mean([u[i] for u in used]))
+                                      for i, name in enumerate(action_names)},
         "n_scenes": len({ep.scene_id for ep in episodes}),
         "n_failed": sum(ep.failed for ep in episodes),
         "failures": [{"scene_id": ep.scene_id, "reason": ep.result.reason} for ep in episodes if ep.failed][:20],

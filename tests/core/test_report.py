@@ -40,6 +40,16 @@ def test_learned_row_keeps_each_seeds_score_and_query_rate():
     assert row["query_rate"] == 3 / 8
 
 
+def test_per_type_action_ratio_and_share_of_episodes_that_use_an_action():
+    calm = [_episode("a", 0, 80.0, [0, 1, 2, 2]), _episode("b", 0, 60.0, [0, 1, 1, 1])]
+    busy = _episode("c", 0, 50.0, [0, 0, 0, 1])
+    busy.scenario_type = "busy"
+    row = aggregate("sft", [*calm, busy], ("QUERY", "CACHE", "DROP"), costly=0, learned=True)
+    assert row["per_type_action_ratio"] == {"busy": {"QUERY": 0.75, "CACHE": 0.25, "DROP": 0.0},
+                                            "calm": {"QUERY": 0.25, "CACHE": 0.5, "DROP": 0.25}}
+    assert row["episode_share_with_action"] == {"QUERY": 1.0, "CACHE": 1.0, "DROP": pytest.approx(1 / 3)}
+
+
 def test_pareto_front_is_the_upper_left_envelope():
     points = [(100.0, 78.6), (0.0, 50.0), (34.0, 80.1), (20.0, 76.2), (10.0, 65.2), (5.0, 40.0),
               (50.0, 80.1), (34.0, 79.0), (2.0, 50.0), (20.0, 76.2)]
