@@ -198,6 +198,11 @@ def test_reused_folder_refuses_another_configuration(tiny_run, capsys):
     code = cli("eval", "--benchmark", "synthetic", "--out", str(tiny_run / "e"), "--models", str(tiny_run),
                "--policy", "", "--learned", "sft_grpo", "executor=serial", *TINY, "rl.lambda_call=0.5")
     assert code == 2 and "rl.lambda_call: 0.0015 -> 0.5" in capsys.readouterr().err
+    # a refused evaluation leaves the folder's record of its config as it was
+    recorded = (tiny_run / "config.yaml").read_text()
+    code = cli("eval", "--out", str(tiny_run), "--policy", "", "--learned", "sft_grpo", "executor=serial", *TINY,
+               "rl.lambda_call=0.7")
+    assert code == 2 and (tiny_run / "config.yaml").read_text() == recorded
 
 
 def test_seeds_travel_from_stage_to_stage(tmp_path):
@@ -273,10 +278,12 @@ def test_shared_first_round_rollouts_survive_an_rl_change(tmp_path):
     assert (out / "models" / "sft_grpo_seed0.safetensors").read_bytes() != grpo
 
 
-def test_eval_runtime_probe_runs_trained_gates_under_delayed_queries(tiny_run, tmp_path):
+def test_eval_runtime_probe_runs_trained_gates_under_delayed_queries(tmp_path):
     """eval.runtime evaluates the gates trained under ``runtime`` with every Query landing later (the paper's
     delayed-query probe): the gates are accepted, the rows change, the results say which runtime made them."""
-    out = tmp_path / "delayed"
+    tiny_run, out = tmp_path / "run", tmp_path / "delayed"
+    assert cli("demo", "--benchmark", "synthetic", "--out", str(tiny_run), "executor=serial", *TINY,
+               "train.algos=[grpo]") == 0
     assert cli("eval", "--config", str(tiny_run / "config.yaml"), "--out", str(out), "--models", str(tiny_run),
                "--policy", "always", "--learned", "sft_grpo", "executor=serial",
                "eval.runtime={mode: delayed, delay_frames: 3}") == 0

@@ -175,7 +175,8 @@ class Run:
     """A run directory plus the objects a pipeline needs (suite, adapter, executor).
 
     The suite's options are resolved (defaults filled in, unknown keys refused) and recorded in
-    ``OUT/config.yaml``; the suite's prepare stage, if any, runs here and its adapter options are recorded too.
+    ``OUT/config.yaml`` once a stage is claimed (``save_config``); the suite's prepare stage, if any, runs here and
+    its adapter options are recorded too.
     """
 
     def __init__(self, cfg: PipelineConfig, out: str | Path, executor: Executor | None = None,
@@ -199,9 +200,17 @@ class Run:
         self.action_names = list(self.space.members)
         self.executor = executor or make_executor(cfg.executor, cfg.workers)
         self.models_dir = self.out / "models"
-        self.stages = StageBook(self.out, stage_config(self.cfg, self.assets), force)
+        self.stages = StageBook(self.out, stage_config(self.cfg, self.assets), force, _STAGE_DEFAULTS,
+                                on_claim=self.save_config)
         self._episodes: EpisodeCache | None = None
-        save_resolved(self.cfg, self.out)
+        self._config_saved = False
+
+    def save_config(self) -> None:
+        """Write ``OUT/config.yaml``: once a stage has been claimed for this config, or an evaluation-only folder
+        writes its results, so that a command refused for another configuration leaves the folder's record be."""
+        if not self._config_saved:
+            save_resolved(self.cfg, self.out)
+            self._config_saved = True
 
     def close(self) -> None:
         self.executor.close()
@@ -281,6 +290,10 @@ def stage_config(cfg: PipelineConfig, assets: Mapping[str, Any] | None = None) -
         if name not in changed:
             data["runtime"].pop(name, None)
     return data
+
+
+#: The default config as stage records see it: what a record made before an option existed was made with.
+_STAGE_DEFAULTS = stage_config(PipelineConfig())
 
 
 def _episode_ids(task) -> list[str]:
@@ -595,7 +608,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         stems = [(s, run.ckpt(row, s)) for s in run.cfg.train.seeds if run.ckpt(row, s).with_suffix(".json").exists()]
         if not stems:
             continue
-        book = StageBook(run.models_dir.parent, stage_config(run.cfg, run.assets))
+        book = StageBook(run.models_dir.parent, stage_config(run.cfg, run.assets), defaults=_STAGE_DEFAULTS)
         for _, stem in stems:  # fail here, with the mismatch named, rather than inside a worker
             check_gate(run, stem)
             book.check(stem.name, SFT_KEYS if row == "sft" else RL_KEYS)
@@ -660,6 +673,8 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
     if e.runtime is not None:
         meta["runtime"] = runtime_changes(e.runtime)
     results = {"benchmark": run.cfg.benchmark.name, "split": split, "rows": rows, "meta": meta}
+    if not run.stages.records:  # an evaluation-only folder: its config is this one (a training folder's is its stages')
+        run.save_config()
     write_results(run.out / out_name, run.cfg.benchmark.name, split, rows, meta)
     return results
 

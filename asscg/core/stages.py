@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from .io import atomic_write_json
 
@@ -51,10 +51,13 @@ def _flatten(value: Any, prefix: str) -> dict[str, Any]:
     return {prefix: value}
 
 
+def _leaves(record: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: v for key, value in record.items() for k, v in _flatten(value, key).items()}
+
+
 def differences(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
     """``"key: old -> new"`` for every leaf that differs between two recorded configs."""
-    a = {k: v for key, value in old.items() for k, v in _flatten(value, key).items()}
-    b = {k: v for key, value in new.items() for k, v in _flatten(value, key).items()}
+    a, b = _leaves(old), _leaves(new)
     missing = object()
     return [f"{k}: {a.get(k, missing)!r} -> {b.get(k, missing)!r}".replace(repr(missing), "(absent)")
             for k in sorted(set(a) | set(b)) if a.get(k, missing) != b.get(k, missing)]
@@ -67,10 +70,15 @@ class StageBook:
         out: the run folder.
         config: the resolved config as plain data (``asscg.core.config.to_dict``).
         force: recompute a stage whose record differs (its outputs are deleted) instead of refusing.
+        defaults: the default config as plain data. A setting a record does not hold was added after the stage
+            was made, so the stage was made with its default: it is compared as that default, and a folder stays
+            reusable when a new option arrives at the value that reproduces the old behaviour.
     """
 
-    def __init__(self, out: str | Path, config: Mapping[str, Any], force: bool = False):
-        self.out, self.config, self.force = Path(out), config, force
+    def __init__(self, out: str | Path, config: Mapping[str, Any], force: bool = False,
+                 defaults: Mapping[str, Any] | None = None, on_claim: Callable[[], None] | None = None):
+        self.out, self.config, self.force, self.defaults = Path(out), config, force, defaults
+        self.on_claim = on_claim
         self.path = self.out / STAGES_FILE
         self.records: dict[str, Any] = json.loads(self.path.read_text()) if self.path.is_file() else {}
 
@@ -84,27 +92,45 @@ class StageBook:
             StageMismatch: the stage was made with other values of ``keys`` (or without a record).
         """
         want = _select(self.config, keys)
-        have = self.records.get(stage)
+        have = self._completed(self.records.get(stage), keys)
         present = [p for p in outputs if p.exists()]
-        if have == want or (have is None and not present):
-            self._record(stage, want)
-            return
-        why = ("its outputs have no record of the configuration that made them" if have is None
-               else "it was made with " + "; ".join(differences(have, want)))
-        if not self.force:
-            raise StageMismatch(f"{self.out}: stage {stage!r} cannot be reused: {why}. Rerun with --force to "
-                                "recompute it (its outputs are replaced), or give a new --out")
-        for p in present:
-            shutil.rmtree(p) if p.is_dir() else p.unlink()
+        if not ((have is not None and have == _leaves(want)) or (have is None and not present)):
+            why = ("its outputs have no record of the configuration that made them" if have is None
+                   else "it was made with " + "; ".join(differences(have, want)))
+            if not self.force:
+                raise StageMismatch(f"{self.out}: stage {stage!r} cannot be reused: {why}. Rerun with --force to "
+                                    "recompute it (its outputs are replaced), or give a new --out")
+            for p in present:
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
         self._record(stage, want)
+        if self.on_claim is not None:  # e.g. the run's config.yaml: written once a stage is this config's
+            self.on_claim()
 
     def check(self, stage: str, keys: Sequence[str]) -> None:
         """Refuse to *read* a stage (e.g. evaluate its gate) whose record differs from this configuration."""
-        have = self.records.get(stage)
-        if have is not None and have != _select(self.config, keys):
+        have = self._completed(self.records.get(stage), keys)
+        if have is not None and have != _leaves(_select(self.config, keys)):
             raise StageMismatch(f"{self.out}: {stage!r} was trained with "
                                 + "; ".join(differences(have, _select(self.config, keys)))
                                 + "; evaluate it with its own config (--config RUN/config.yaml) or retrain")
+
+    def _completed(self, have: Mapping[str, Any] | None, keys: Sequence[str]) -> dict[str, Any] | None:
+        """A record's leaves, with the settings it predates filled in at their defaults."""
+        if have is None:
+            return None
+        flat = _leaves(have)
+        if self.defaults is None:
+            return flat
+        for key in keys:
+            try:
+                default = _leaves(_select(self.defaults, [key]))
+            except (KeyError, TypeError):
+                continue  # a section without defaults (e.g. a suite's own options)
+            for k, v in default.items():
+                if v == {} or k in flat or any(f.startswith(k + ".") or k.startswith(f + ".") for f in flat):
+                    continue
+                flat[k] = v
+        return flat
 
     def _record(self, stage: str, want: Mapping[str, Any]) -> None:
         if self.records.get(stage) != want:
