@@ -55,9 +55,13 @@ def _default_config(benchmark: str | None) -> Path | None:
 
 
 def _pipeline_config(config: Optional[Path], benchmark: Optional[str], executor: Optional[str],
-                     overrides: Optional[list[str]], extra: Optional[list[str]] = None, out: Optional[Path] = None):
+                     overrides: Optional[list[str]], extra: Optional[list[str]] = None, out: Optional[Path] = None,
+                     models: Optional[Path] = None):
     """The resolved config: ``--config`` (else the run's own ``OUT/config.yaml``, so seeds and every other
-    setting travel from one stage's command to the next; else the benchmark's quick preset) <- overrides."""
+    setting travel from one stage's command to the next; else, for ``eval --models RUN``, the config ``RUN``'s
+    gates were trained with, without its ``eval`` section, so that the command's own evaluation settings apply;
+    else the benchmark's quick preset) <- overrides."""
+    from .core.config import read_yaml
     from .core.pipeline import PipelineConfig
 
     overrides = list(overrides or []) + list(extra or [])
@@ -66,11 +70,15 @@ def _pipeline_config(config: Optional[Path], benchmark: Optional[str], executor:
     if executor:
         overrides.append(f"executor={executor}")
     recorded = None if out is None else Path(out) / "config.yaml"
-    if config is None and recorded is not None and recorded.is_file():
-        path = recorded
-    else:
-        path = config or _default_config(benchmark)
+    trained = None if models is None else Path(models) / "config.yaml"
     try:
+        if config is None and recorded is not None and recorded.is_file():
+            path = recorded
+        elif config is None and trained is not None and trained.is_file():
+            base = {k: v for k, v in read_yaml(trained).items() if k != "eval"}
+            return load_config(PipelineConfig, None, overrides, base=base)
+        else:
+            path = config or _default_config(benchmark)
         return load_config(PipelineConfig, path, overrides)
     except ConfigError as exc:
         _fail(str(exc))
@@ -187,7 +195,7 @@ def eval_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benchmark
         if not manifest.is_file():
             _fail(f"manifest {manifest} does not exist")
         split = str(manifest)  # benchmarks accept a manifest path wherever they accept a split name
-    cfg = _pipeline_config(config, benchmark, executor, overrides, extra, out=out)
+    cfg = _pipeline_config(config, benchmark, executor, overrides, extra, out=out, models=models)
     _setup(threads)
     run = _run(cfg, out)
     if models is not None:

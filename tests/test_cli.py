@@ -308,3 +308,13 @@ def test_train_rl_refuses_an_sft_gate_of_another_sft_configuration(tmp_path, cap
     assert "'sft_seed0' cannot be reused" in capsys.readouterr().err
     assert cli("train-rl", "--out", str(out), "sft.label_smoothing=0.2", "--force") == 0
     assert (out / "models" / "sft_seed0.safetensors").read_bytes() != sft
+
+
+def test_eval_models_without_config_uses_the_gates_own_training_config(tiny_run, tmp_path):
+    """``eval --models RUN`` with no --config evaluates RUN's gates under the config they were trained with (its
+    eval section left out, so the command's own split and rows apply) instead of refusing them for the preset's."""
+    out = tmp_path / "e"
+    assert cli("eval", "--benchmark", "synthetic", "--out", str(out), "--models", str(tiny_run), "--policy", "always",
+               "--learned", "sft", "--split", "val", "executor=serial") == 0
+    res = json.loads((out / "results.json").read_text())
+    assert res["split"] == "val" and [r["policy"] for r in res["rows"]] == ["always", "sft"]
