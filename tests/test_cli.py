@@ -293,6 +293,9 @@ def test_eval_runtime_probe_runs_trained_gates_under_delayed_queries(tmp_path):
     assert probe["meta"]["runtime"] == {"mode": "delayed", "delay_frames": 3}
     assert set(rows) == {"always", "sft_grpo"}
     assert rows["always"]["score"] != pytest.approx(base["always"]["score"])
+    # every call lands 3 frames after its query (0 when synchronous); the slow planner's own time is reported
+    assert rows["always"]["guidance_lag_frames"] == 3 and base["always"]["guidance_lag_frames"] == 0
+    assert rows["always"]["slow_compute_ms_per_call"] > 0
     assert "runtime" not in json.loads((tiny_run / "results.json").read_text())["meta"]
 
 

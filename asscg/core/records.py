@@ -32,6 +32,8 @@ class FrameRecord:
             ``action`` is the fallback, ``forced`` is "slow_pending").
         intent, slow_compute_s: ``Guidance.intent`` and ``Guidance.compute_s`` [s] of the guidance that landed in
             this frame ("" / 0 when none did).
+        guidance_lag: frames from the query to this frame for the guidance that landed in it (0 when synchronous;
+            -1 when none landed).
         log_prob, probs, h_norm, temperature, epsilon: behaviour-policy record (0 / empty for fixed policies).
         encode_s, gate_s, slow_s, fast_s, step_s: measured times [s] of encoder, gate, slow call, fast decoder,
             world step. ``frame_s`` is the control loop's wall time for the frame (what a deployment waits).
@@ -50,6 +52,7 @@ class FrameRecord:
     slow_pending: bool = False
     intent: str = ""
     slow_compute_s: float = 0.0
+    guidance_lag: int = -1
     log_prob: float = 0.0
     probs: tuple[float, ...] = ()
     h_norm: float = 0.0

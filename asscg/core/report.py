@@ -4,7 +4,9 @@ A row (one policy on one split) has the fields ``policy, score, components, quer
 action_ratio, latency_ms_per_frame, per_type, n_scenes`` plus ``score_std`` and ``seeds`` for rows averaged
 over training seeds, ``gate_ms_per_frame``, ``slow_calls_per_scene``, ``n_failed`` and ``failures``;
 ``per_type_action_ratio`` (each scenario type's share of frames per action) and ``episode_share_with_action``
-(the share of episodes that apply an action at least once, e.g. how many episodes DROP at all).
+(the share of episodes that apply an action at least once, e.g. how many episodes DROP at all);
+``guidance_lag_frames`` (how many frames after its query the guidance landed, mean over landed calls: 0 when
+synchronous) and ``slow_compute_ms_per_call`` (what the slow planner spent per landed call, wherever it ran).
 Timing fields (``*_ms_*``) are measured wall-clock times and differ between runs; every other field is a pure
 function of the seeds. Learned rows also carry ``collapsed``: the action the gate applies on at least 99 % of the
 frames (``flag_collapse``, which also logs a warning), else None.
@@ -28,7 +30,7 @@ from .records import EpisodeRecord
 
 log = logging.getLogger("asscg")
 
-TIMING_FIELDS = ("latency_ms_per_frame", "gate_ms_per_frame", "slow_ms_per_call")
+TIMING_FIELDS = ("latency_ms_per_frame", "gate_ms_per_frame", "slow_ms_per_call", "slow_compute_ms_per_call")
 
 
 def _mean(values: Iterable[float]) -> float:
@@ -45,6 +47,12 @@ def _action_counts(episodes: Sequence[EpisodeRecord], n_actions: int) -> np.ndar
 def _ratio(counts: np.ndarray, action_names: Sequence[str]) -> dict[str, float]:
     n = max(int(counts.sum()), 1)
     return {name: float(counts[i]) / n for i, name in enumerate(action_names)}
+
+
+def _landed_calls(episodes: Sequence[EpisodeRecord]) -> tuple[list[int], list[float]]:
+    """Per landed slow call: frames from its query to its landing, and its compute time [s]."""
+    landed = [f for ep in episodes for f in ep.frames if f.guidance_lag >= 0]
+    return [f.guidance_lag for f in landed], [f.slow_compute_s for f in landed]
 
 
 def aggregate(policy: str, episodes: Sequence[EpisodeRecord], action_names: Sequence[str], costly: int,
@@ -75,6 +83,7 @@ def aggregate(policy: str, episodes: Sequence[EpisodeRecord], action_names: Sequ
         per_type[ep.scenario_type].append(ep.score)
         type_episodes[ep.scenario_type].append(ep)
     used = [_action_counts([ep], len(action_names)) > 0 for ep in episodes]
+    lags, computes = _landed_calls(episodes)
     slow_times = [f.slow_s for f in frames if f.slow_s > 0]
     row = {
         "policy": policy,
@@ -97,6 +106,8 @@ def aggregate(policy: str, episodes: Sequence[EpisodeRecord], action_names: Sequ
                                   for k, v in sorted(type_episodes.items())},
         "episode_share_with_action": {name: float(np.mean([u[i] for u in used]))
                                       for i, name in enumerate(action_names)},
+        "guidance_lag_frames": _mean(lags) if lags else None,
+        "slow_compute_ms_per_call": 1000.0 * _mean(computes) if computes else None,
         "n_scenes": len({ep.scene_id for ep in episodes}),
         "n_failed": sum(ep.failed for ep in episodes),
         "failures": [{"scene_id": ep.scene_id, "reason": ep.result.reason} for ep in episodes if ep.failed][:20],

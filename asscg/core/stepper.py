@@ -254,6 +254,7 @@ class EpisodeStepper:
                 # Age counts from the frame the query was issued: that is when the guidance described the scene.
                 self.buffer.write(res.guidance, res.issued_at)
                 rec.intent, rec.slow_compute_s = res.guidance.intent, float(res.guidance.compute_s)
+                rec.guidance_lag = rec.frame - res.issued_at
             else:
                 rec.slow_error = res.error
 
