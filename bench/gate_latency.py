@@ -57,9 +57,10 @@ def _frames(n: int, seed: int = 0) -> list[GateFrame]:
     ]
 
 
-def _build(backbone: str, overrides: dict) -> GateNetwork:
+def _build(backbone: str, overrides: dict, sizes: dict | None = None) -> GateNetwork:
     torch.manual_seed(0)
-    return GateNetwork(GateConfig(backbone=backbone, **overrides), TOKEN_DIM, GUIDANCE_DIM, 0, N_ACTIONS).eval()
+    cfg = GateConfig(backbone=backbone, **{**(sizes or {}), **overrides})
+    return GateNetwork(cfg, TOKEN_DIM, GUIDANCE_DIM, 0, N_ACTIONS).eval()
 
 
 def _states(net: GateNetwork, frames: list[GateFrame], lengths) -> dict[int, tuple]:
@@ -105,14 +106,15 @@ def _p90(xs: list[float]) -> float:
     return xs[min(len(xs) - 1, int(round(0.9 * (len(xs) - 1))))]
 
 
-def run(quick: bool, threads: list[int], lengths: list[int]) -> dict:
+def run(quick: bool, threads: list[int], lengths: list[int], sizes: dict | None = None) -> dict:
+    """``sizes``: GateConfig fields for every variant (e.g. a preset's d_model and n_layers; default sizes if None)."""
     warmup, reps = (3, 24) if quick else (10, 150)
     frames = _frames(max(lengths))
     params: dict[str, int] = {}
     cases, keys = [], []
     torch.set_num_threads(1)  # building states: threads only contend at these sizes
     for name, mode, backbone, overrides in VARIANTS:
-        net = _build(backbone, overrides)  # outside inference_mode: ordinary parameters, as in deployment
+        net = _build(backbone, overrides, sizes)  # outside inference_mode: ordinary parameters, as in deployment
         params[name] = sum(p.numel() for p in net.backbone.parameters())
         with torch.inference_mode():
             for L, state in sorted(_states(net, frames, lengths).items()):
@@ -183,12 +185,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="fewer repetitions (< 1 minute)")
     ap.add_argument("--threads", default="1,2", help="comma-separated torch thread counts")
     ap.add_argument("--lengths", default=",".join(map(str, LENGTHS)), help="comma-separated context lengths L")
+    ap.add_argument("--gate", default="", help="GateConfig sizes for every variant, e.g. d_model=64,n_layers=2,"
+                    "head_size=16,pool_hidden=64 (the nuplan_like presets' gate); default: GateConfig's")
     args = ap.parse_args(argv)
+    sizes = {k: int(v) for k, v in (kv.split("=") for kv in args.gate.split(",") if kv)}
     threads = [int(x) for x in args.threads.split(",")]
     lengths = [int(x) for x in args.lengths.split(",")]
     if min(lengths) < 1:
         ap.error("--lengths must be >= 1")
-    result = run(args.quick, threads, lengths)
+    result = run(args.quick, threads, lengths, sizes)
+    result["gate_sizes"] = sizes
     print(_table(result))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
