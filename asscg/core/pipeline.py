@@ -368,7 +368,7 @@ def train_sft_stage(run: Run, schedules: list[EpisodeArrays], seed: int) -> Path
         return stem
     c = run.cfg.sft
     labels = best_schedule_labels(schedules, run.space.costly, null_action=run.space.null if c.null_last_on_tie else None,
-                                  skip_uninformative=c.skip_uninformative)
+                                  skip_uninformative=c.skip_uninformative, tie_break=c.tie_break)
     if not labels:
         raise ValueError(f"sft: no training scene is labelled: every one of the {len(schedules)} schedule episodes "
                          "ties with the others of its scene (sft.skip_uninformative=true leaves such scenes out)")

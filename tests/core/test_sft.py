@@ -137,3 +137,14 @@ def test_best_schedule_labels_null_last_and_uninformative_scenes():
     kept = best_schedule_labels([dense, sparse, never, worse, *flat], null_action=2, skip_uninformative=True)
     assert [x.scene_id for x in kept] == ["x"]
     assert [x.scene_id for x in best_schedule_labels([dense, *flat])] == ["x", "y"]
+
+
+def test_best_schedule_labels_more_calls_on_tie():
+    never = episode([2, 2, 2], scene="x", policy="never", score=80.0)
+    sparse = episode([0, 1, 1], scene="x", policy="every_100", score=80.0)
+    dense = episode([0, 0, 0], scene="x", policy="every_1", score=80.0)
+    assert best_schedule_labels([never, sparse, dense], tie_break="more_calls")[0].policy == "every_1"
+    better = episode([0, 1, 1], scene="x", policy="every_3", score=81.0)  # a strictly higher score still wins
+    assert best_schedule_labels([never, dense, better], tie_break="more_calls")[0].policy == "every_3"
+    with pytest.raises(ValueError, match="tie_break"):
+        SFTConfig(tie_break="random")

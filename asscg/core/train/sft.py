@@ -46,6 +46,10 @@ class SFTConfig:
             it shows only that the guidance did not matter there, not that it harmed. False: the plain tie-break.
         skip_uninformative: leave out of the labels the scenes on which every schedule scores the same: their
             label would be the tie-break alone.
+        tie_break: among equally scored schedules (after ``null_last_on_tie``), "fewer_calls" takes the one with
+            the fewest costly actions (compute-aware; the default), "more_calls" the one with the most. A tie on
+            an easy training scene says the guidance did not matter there; "more_calls" keeps it where the
+            evidence is absent and leaves the saving to RL's call penalty.
     """
 
     lr: float = 3e-4
@@ -60,6 +64,7 @@ class SFTConfig:
     seed: int = 0
     null_last_on_tie: bool = False
     skip_uninformative: bool = False
+    tie_break: str = "fewer_calls"
 
     def __post_init__(self):
         checks = {
@@ -72,10 +77,14 @@ class SFTConfig:
             "batch_size": isinstance(self.batch_size, int) and self.batch_size >= 1,
             "class_balance_power": isinstance(self.class_balance_power, (int, float))
             and 0 <= self.class_balance_power <= 1,
+            "tie_break": self.tie_break in TIE_BREAKS,
         }
         for name, ok in checks.items():
             if not ok:
                 raise ValueError(f"SFTConfig.{name} is out of range: {getattr(self, name)!r}")
+
+
+TIE_BREAKS = ("fewer_calls", "more_calls")
 
 
 @dataclass
@@ -102,7 +111,7 @@ class SFTStats:
 
 
 def best_schedule_labels(episodes: Sequence[EpisodeArrays], cost_action: int = 0, *, null_action: int | None = None,
-                         skip_uninformative: bool = False) -> list[EpisodeArrays]:
+                         skip_uninformative: bool = False, tie_break: str = "fewer_calls") -> list[EpisodeArrays]:
     """The label episode of each scene: the highest score, then (with ``null_action``) fewer frames of the null
     action, then fewer costly actions (``cost_action``: the action space's ``costly``, QUERY or SLOW), then the
     policy name.
@@ -112,6 +121,7 @@ def best_schedule_labels(episodes: Sequence[EpisodeArrays], cost_action: int = 0
             (``SFTConfig.null_last_on_tie``); None ranks by costly actions alone.
         skip_uninformative: leave out scenes whose episodes all have the same score (nothing to learn from the
             choice between them).
+        tie_break: "fewer_calls" (fewer costly actions first) or "more_calls" (more first).
 
     Returns one episode per kept ``scene_id``, sorted by scene id.
     """
@@ -120,7 +130,11 @@ def best_schedule_labels(episodes: Sequence[EpisodeArrays], cost_action: int = 0
 
     def key(e: EpisodeArrays):
         n_null = 0 if null_action is None else int(np.sum(e.action == null_action))
-        return (-e.score, n_null, int(np.sum(e.action == cost_action)), e.policy, e.episode_id)
+        n_calls = int(np.sum(e.action == cost_action))
+        return (-e.score, n_null, n_calls if tie_break == "fewer_calls" else -n_calls, e.policy, e.episode_id)
+
+    if tie_break not in TIE_BREAKS:
+        raise ValueError(f"tie_break must be one of {TIE_BREAKS}, got {tie_break!r}")
 
     for e in episodes:
         scores.setdefault(e.scene_id, set()).add(float(e.score))
