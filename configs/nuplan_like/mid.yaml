@@ -7,7 +7,10 @@ benchmark:
   name: nuplan_like
   options: {}
 gate: {backbone: rwkv7, d_model: 64, n_layers: 2, head_size: 16, pool_hidden: 64, dt_max: 150.0}
-sft: {lr: 0.001, epochs: 30, batch_size: 8}
+# A tie for a training scene's best score takes the schedule with the most slow calls, not the fewest: chosen on
+# val (bench/results/nuplan_gate_val_labels.json: SFT+GRPO 82.96 against 81.30 with the paper's rule, which
+# labels every tie Never). RL's call penalty then prunes the calls.
+sft: {lr: 0.001, epochs: 30, batch_size: 8, tie_break: more_calls}
 rl: {gamma: 1.0, lr: 0.0003, epochs: 4, batch_episodes: 14, lambda_call: 0.001}
 collect: {split: train, max_per_type: 3, strides: [1, 3, 5, 10, 20, 50, 100], rollouts: 4}
 train: {seeds: [0, 1, 2], algos: [grpo, ppo], rounds: 1}

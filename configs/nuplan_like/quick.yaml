@@ -8,6 +8,8 @@ benchmark:
   options: {}
 # The paper's gate: RWKV-7 over pooled scene tokens, cosine to the buffered guidance, log elapsed time.
 gate: {backbone: rwkv7, d_model: 64, n_layers: 2, head_size: 16, pool_hidden: 64, dt_max: 150.0}
+# The paper's label rule (ties -> fewest slow calls); mid.yaml and full.yaml use sft.tie_break=more_calls, chosen
+# on val after this preset's figures were made (docs/nuplan_like_gate.md).
 sft: {lr: 0.001, epochs: 30, batch_size: 8}
 # gamma = 1: the potential-based shaping telescopes to the episode's score; lambda_call as the paper's default.
 rl: {gamma: 1.0, lr: 0.0003, epochs: 4, batch_episodes: 14, lambda_call: 0.001}

@@ -36,6 +36,9 @@ sft:
   class_balance: true
   class_balance_power: 1.0
   seed: 0
+  null_last_on_tie: false
+  skip_uninformative: false
+  tie_break: more_calls
 rl:
   algo: grpo
   gamma: 1.0
@@ -122,5 +125,6 @@ eval:
   save_episodes: false
   also_splits: []
   note: ''
+  runtime: null
 executor: local
 workers: null
