@@ -20,11 +20,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from asscg.core.config import load_config, to_dict  # noqa: E402
 from asscg.core.io import atomic_write_json  # noqa: E402
+from asscg.core.pipeline import PipelineConfig  # noqa: E402
 from asscg.core.stages import differences  # noqa: E402
 
 ORDER = ("expert", "idm", "constant_velocity", "always", "never", "every_3", "every_5", "every_10", "every_20",
@@ -40,7 +40,8 @@ def _load(path: Path) -> dict[str, Any]:
 
 
 def _config(run: Path) -> dict[str, Any]:
-    return yaml.safe_load((run / "config.yaml").read_text())
+    """The run's config with every default filled in (a config written before an option existed lacks it)."""
+    return to_dict(load_config(PipelineConfig, run / "config.yaml"))
 
 
 def ablation_row(spec: str, main_cfg: dict[str, Any]) -> dict[str, Any]:
