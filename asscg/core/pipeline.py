@@ -175,8 +175,8 @@ class Run:
     """A run directory plus the objects a pipeline needs (suite, adapter, executor).
 
     The suite's options are resolved (defaults filled in, unknown keys refused) and recorded in
-    ``OUT/config.yaml`` once a stage is claimed (``save_config``); the suite's prepare stage, if any, runs here and
-    its adapter options are recorded too.
+    ``OUT/config.yaml`` (at once in a new folder; in a used one once a stage is claimed, ``save_config``); the suite's
+    prepare stage, if any, runs here and its adapter options are recorded too.
     """
 
     def __init__(self, cfg: PipelineConfig, out: str | Path, executor: Executor | None = None,
@@ -204,6 +204,8 @@ class Run:
                                 on_claim=self.save_config)
         self._episodes: EpisodeCache | None = None
         self._config_saved = False
+        if not (self.out / "config.yaml").is_file():  # a new folder records its config at once
+            self.save_config()
 
     def save_config(self) -> None:
         """Write ``OUT/config.yaml``: once a stage has been claimed for this config, or an evaluation-only folder

@@ -4,6 +4,9 @@ scene set by the command the docs give, under the config they were trained with.
 import json
 from pathlib import Path
 
+import pytest
+import torch
+
 from asscg.cli import run
 from asscg.core.protocols import Scenario
 
@@ -11,7 +14,16 @@ REPO = Path(__file__).resolve().parents[3]
 GATE = REPO / "configs" / "nuplan_like" / "weights" / "gate"
 
 
-def test_committed_gates_evaluate_beside_always_query(tmp_path):
+@pytest.fixture
+def keep_torch_threads():
+    """The CLI sets this process's torch threads to 1; later tests in the same worker compare against child
+    processes that run with the default count, and thread counts change float sums."""
+    n = torch.get_num_threads()
+    yield
+    torch.set_num_threads(n)
+
+
+def test_committed_gates_evaluate_beside_always_query(tmp_path, keep_torch_threads):
     from asscg.adapters.nuplan_like.manifests import write_manifest
 
     manifest = write_manifest(tmp_path / "one.json", "one", [Scenario("behind_long_vehicle/20000",

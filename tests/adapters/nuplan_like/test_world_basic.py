@@ -1,5 +1,6 @@
 """World mechanics: trajectory validation, timing, ego limits, traffic additions, determinism."""
 
+import os
 import subprocess
 import sys
 
@@ -119,9 +120,11 @@ def test_determinism_in_process():
 
 
 def test_determinism_across_processes():
+    # The children keep this process's environment but for the hash seed: BLAS kernel choices such as
+    # OPENBLAS_CORETYPE change numpy's float sums (bench/isa_determinism.py), which is not what this test is about.
     code = ("import sys; sys.path.insert(0, %r); from _helpers import run_frames, state_hash; "
             "print(state_hash(run_frames('changing_lane', 3, frames=15)))") % str(__import__('pathlib').Path(__file__).parent)
     outs = {subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                           env={"PYTHONHASHSEED": str(i), "PATH": ""}).stdout.strip() for i in (0, 1)}
+                           env={**os.environ, "PYTHONHASHSEED": str(i)}).stdout.strip() for i in (0, 1)}
     assert len(outs) == 1
     assert outs == {state_hash(run_frames("changing_lane", 3, frames=15))}
