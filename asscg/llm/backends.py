@@ -74,6 +74,12 @@ class OpenAIChatBackend:
         if config.check_at_start:
             self.check()
 
+    def __deepcopy__(self, memo: dict) -> "OpenAIChatBackend":
+        # The client (its connection pool) is thread-safe and what it learnt of the server holds for every copy:
+        # deep copies of the adapters that hold it (a scene's lockstep rollouts) share it.
+        memo[id(self)] = self
+        return self
+
     def check(self) -> list[str]:
         """The server's model ids (``GET /models``); raises :class:`BackendUnavailable` naming the URL."""
         try:

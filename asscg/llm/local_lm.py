@@ -65,6 +65,12 @@ class LocalCausalLM:
         self.name = path.name
         self._lock = threading.Lock()  # one generation at a time: the model is not re-entrant on CPU
 
+    def __deepcopy__(self, memo: dict) -> "LocalCausalLM":
+        # The loaded checkpoint does not change at inference: deep copies of the worlds and adapters that hold it
+        # (e.g. a scene's lockstep behaviour rollouts) share it, and its lock, since the model is not re-entrant.
+        memo[id(self)] = self
+        return self
+
     def render(self, messages: list[dict]) -> str:
         """The model's input text for ``messages`` (its chat template, else :data:`PLAIN_TEMPLATE`)."""
         template = self.tokenizer.chat_template or PLAIN_TEMPLATE

@@ -47,3 +47,28 @@ def test_schema_constrained_decoding_keeps_the_answer_in_the_grammar():
         gen = lm.generate(msgs, 64, schema=answer_schema(targets))
         assert parse_answer(gen.text, targets).lane in targets and gen.finish_reason == "stop"
     assert parse_answer(lm.generate(msgs, 64, schema=answer_schema(("right",))).text).lane == "right"
+
+
+def test_adapter_with_the_driving_lm_deep_copies_for_lockstep_rollouts():
+    """A scene's lockstep behaviour rollouts deep-copy (benchmark, adapter); the loaded LM (and its lock) is shared
+    by the copies, which answer the same scene the same way."""
+    import copy
+
+    ad = FastSlowAdapter(weights=None, slow_planner={"kind": "language"})
+    twin = copy.deepcopy(ad)
+    assert twin is not ad and twin.slow is not ad.slow and twin.slow.backend.lm is ad.slow.backend.lm
+    obs = build_observation(run_frames("stopping_with_lead", 1, "idm", frames=3))
+    assert twin.query_slow(obs, twin.encode(obs)).intent == ad.query_slow(obs, ad.encode(obs)).intent
+
+
+def test_served_backend_is_shared_by_deep_copies():
+    import copy
+
+    pytest.importorskip("openai")
+    from asscg.llm.backends import OpenAIChatBackend
+    from asscg.llm.config import BackendConfig
+
+    backend = OpenAIChatBackend(BackendConfig(kind="openai", base_url="http://127.0.0.1:9/v1", check_at_start=False))
+    holder = {"backend": backend, "state": [1]}
+    twin = copy.deepcopy(holder)
+    assert twin["backend"] is backend and twin["state"] is not holder["state"]
