@@ -139,14 +139,13 @@ def train_sft_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benc
                   executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT, force: bool = FORCE_OPT,
                   overrides: Optional[list[str]] = OVERRIDES):
     """SFT of one gate per training seed on the best fixed schedule of each scene (collects it if missing)."""
-    from .core.pipeline import collect_schedules, train_sft_stages
+    from .core.pipeline import train_sft_stages
 
     cfg = _pipeline_config(config, benchmark, executor, overrides, out=out)
     _setup(threads)
     run = _run(cfg, out, force)
     try:
-        collect_schedules(run)
-        for seed, stem in train_sft_stages(run, cfg.train.seeds).items():
+        for seed, stem in train_sft_stages(run, cfg.train.seeds).items():  # collects the schedules if needed
             typer.echo(f"sft seed {seed}: {stem}")
     finally:
         run.close()

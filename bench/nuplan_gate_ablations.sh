@@ -1,6 +1,6 @@
 #!/bin/bash
 # The closed-loop gate's ablations (issue 15) on a finished main run folder, each in its own folder beside it:
-#   bash bench/nuplan_gate_ablations.sh runs/nuplan_mid      # about 25 minutes on 2 cores for the mid preset
+#   bash bench/nuplan_gate_ablations.sh runs/nuplan_mid      # 31 minutes on 2 cores for the mid preset (beside another run)
 # Training ablations copy the main folder and retrain under --force: only the stages whose settings change are
 # recomputed (the fixed-schedule logs are kept; an RL-only change also keeps the SFT gates and round-0 rollouts).
 # Evaluation probes run the main gates under another runtime (eval.runtime). Gather the rows with
