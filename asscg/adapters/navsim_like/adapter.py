@@ -16,7 +16,7 @@ from .planners import pdm_closed
 from .scene import HISTORY_IDX, Scene
 from .simulate import check_poses
 from .store import SceneStore
-from .train_branch import branch_inputs, load_branch, status_vector
+from .train_branch import branch_inputs, load_branch, load_slow_branch, status_vector
 
 STATUS_DIM = 8
 TRAJ_DIM = 24
@@ -104,11 +104,10 @@ class NavsimAdapter:
 
     def __init__(self, models_dir: str | Path, consistency: bool = False):
         self.fast = load_branch(Path(models_dir) / "fast", "fast")
-        self.slow = load_branch(Path(models_dir) / "slow", "slow")
+        self.slow = load_slow_branch(Path(models_dir) / "slow")  # the kind its checkpoint declares
         self.token_dim = self.fast.cfg.embed
         self.consistency = bool(consistency)
         self.r_fast = Renderer(CameraConfig(self.fast.cfg.img_w, self.fast.cfg.img_h))
-        self.r_slow = Renderer(CameraConfig(self.slow.cfg.img_w, self.slow.cfg.img_h))
 
     def __deepcopy__(self, memo) -> "NavsimAdapter":
         return self
@@ -147,7 +146,7 @@ class NavsimAdapter:
         return poses, SceneTokens(tokens, np.ones(len(tokens), bool), self.name), GateCues(cues, {}, self.name)
 
     def run_slow(self, scene: Scene):
-        return self._run(self.slow, self.r_slow, scene)[0]
+        return self.slow.plan(scene)
 
 
 class PlannerBranch:

@@ -78,6 +78,35 @@ class Renderer:
         imgs = [self._render_view(scene, step, yaw) for yaw in yaws]
         return imgs[0] if len(imgs) == 1 else np.concatenate([imgs[1], imgs[0], imgs[2]], 1)
 
+    def project(self, scene: Scene, pts: np.ndarray, step: int = HIST) -> tuple[np.ndarray, np.ndarray]:
+        """Pixel positions in :meth:`render`'s image of ``pts`` [K, 3] (t0 ego frame: x fwd, y left, z up [m]),
+        seen from the ego pose of agent-array index ``step``: (uv [K, 2] float px, in view [K] bool). With
+        ``stitch`` a point is placed in the camera that sees it nearest its centre (left | front | right)."""
+        c = self.cfg
+        ox, oy, oh = self._ego_pose(scene, step)
+        co, so = np.cos(oh), np.sin(oh)
+        p = np.asarray(pts, np.float64).reshape(-1, 3)
+        d = p[:, :2] - np.array([ox, oy])
+        local = np.stack([co * d[:, 0] + so * d[:, 1], -so * d[:, 0] + co * d[:, 1], p[:, 2]], -1)
+        views = ((1, np.radians(c.fov_deg)), (0, 0.0), (2, -np.radians(c.fov_deg))) if c.stitch else ((0, 0.0),)
+        order = {1: 0, 0: 1, 2: 2} if c.stitch else {0: 0}  # image position of each camera: left, front, right
+        uv = np.zeros((len(p), 2))
+        seen = np.zeros(len(p), bool)
+        best = np.full(len(p), np.inf)
+        for cam_i, yaw in views:
+            cam = self._to_cam(local, yaw)
+            ok = cam[:, 2] >= NEAR
+            z = np.where(ok, cam[:, 2], 1.0)
+            u = self.f * cam[:, 0] / z + c.width / 2
+            v = self.f * cam[:, 1] / z + c.height / 2
+            inside = ok & (u >= 0) & (u < c.width) & (v >= 0) & (v < c.height)
+            centre = np.abs(u - c.width / 2)
+            take = inside & (centre < best)
+            uv[take] = np.stack([u + order[cam_i] * c.width, v], -1)[take]
+            best[take] = centre[take]
+            seen |= inside
+        return uv, seen
+
     def _ego_pose(self, scene: Scene, step: int) -> np.ndarray:
         k = (HIST - step) // 5
         return scene.ego_history[3 - k] if 0 <= k <= 3 else np.zeros(3)

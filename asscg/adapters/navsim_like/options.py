@@ -18,6 +18,10 @@ DEFAULT_T0_FRAMES = tuple(range(10, 101, 10))
 T0_RANGE = (10, 100)
 HEADS = ("mlp", "diffusion")
 BRANCHES = ("fast", "slow")
+#: Kinds of slow branch: "vit", the larger end-to-end ViT over the history frames (the fast branch's kind);
+#: "perceive_plan", a learned BEV perception head over stitched cameras + PDM-Closed on what it perceived
+#: (``perception.py``).
+SLOW_KINDS = ("vit", "perceive_plan")
 
 
 @dataclass(frozen=True)
@@ -33,7 +37,9 @@ class NavsimLikeOptions:
             of scenes: the full preset takes fewer snapshots of more rollouts.
         types: scenario types to generate (None = the 14 nuplan_like types); a tiny instance takes one.
         fast_epochs, slow_epochs: imitation epochs of the fast and the slow branch on navtrain.
-        head: trajectory head of both branches ("mlp" or "diffusion", docs/navsim_like.md).
+        head: trajectory head of both branches ("mlp" or "diffusion", docs/navsim_like.md); a perceive-and-plan
+            slow branch has none (its trajectory is PDM-Closed's).
+        slow_kind: the slow branch's kind (``SLOW_KINDS``).
         batch_size: branch training batch size.
         navhard_fraction: navhard = this fraction of navtest on which PDM-Closed scores lowest.
         consistency_cue: the gate also reads the fast plan's consistency (one more fast pass; off: it did not help).
@@ -52,6 +58,7 @@ class NavsimLikeOptions:
     fast_epochs: int = 30
     slow_epochs: int = 30
     head: str = "mlp"
+    slow_kind: str = "vit"
     batch_size: int = 32
     navhard_fraction: float = 0.33
     consistency_cue: bool = False
@@ -75,6 +82,8 @@ class NavsimLikeOptions:
                 bad(name, f"must list distinct integer frames in [{lo}, {hi}]")
         if self.head not in HEADS:
             bad("head", f"must be one of {', '.join(HEADS)}")
+        if self.slow_kind not in SLOW_KINDS:
+            bad("slow_kind", f"must be one of {', '.join(SLOW_KINDS)}")
         if not 0.0 < self.navhard_fraction <= 1.0:
             bad("navhard_fraction", "must lie in (0, 1]")
         if self.types is not None:

@@ -96,7 +96,11 @@ def train_branches(o: NavsimLikeOptions, store, out: Path, which: tuple[str, ...
         stem = out / name
         if stem.with_suffix(".json").exists():
             meta = read_checkpoint_meta(stem)
-            if meta.get("head", "mlp") != head:
+            kind = meta.get("branch_kind", "vit")
+            if name == "slow" and kind != o.slow_kind:
+                raise ValueError(f"navsim_like: {stem} is a {kind!r} slow branch, the options ask for slow_kind "
+                                 f"{o.slow_kind!r}; use another benchmark.options.branches_dir")
+            if kind == "vit" and meta.get("head", "mlp") != head:
                 raise ValueError(f"navsim_like: {stem} is a {meta.get('head', 'mlp')!r}-head {name} branch, the "
                                  f"options ask for head {head!r}; use another benchmark.options.branches_dir")
             if meta.get("epochs_done", 0) >= epochs[name]:
@@ -107,6 +111,11 @@ def train_branches(o: NavsimLikeOptions, store, out: Path, which: tuple[str, ...
         generate_scenes(o, store, ("navtrain",))
         train = list(store.load("navtrain").values())
         for name in todo:
+            if name == "slow" and o.slow_kind == "perceive_plan":
+                from .perception import train_perception
+
+                stems[name] = train_perception(train, out, epochs=epochs[name], batch_size=o.batch_size)
+                continue
             stems[name] = train_branch(name, train, out, epochs=epochs[name], head=head, batch_size=o.batch_size)
     return stems
 

@@ -54,6 +54,41 @@ def load_branch(stem: str | Path, name: str) -> Branch:
     return model.eval()
 
 
+class ViTSlowBranch:
+    """The end-to-end slow ViT as the slow branch: ``plan(scene)`` -> [8, 3] poses."""
+
+    kind = "vit"
+
+    def __init__(self, model: Branch):
+        self.model = model
+        self.renderer = Renderer(CameraConfig(model.cfg.img_w, model.cfg.img_h))
+
+    @torch.inference_mode()
+    def plan(self, scene: Scene) -> np.ndarray:
+        from .models import to_tensor
+
+        images, status = branch_inputs(scene, self.model.cfg, self.renderer)
+        poses, _ = self.model(to_tensor(images)[None], torch.from_numpy(status)[None])
+        return poses[0].double().numpy()
+
+
+def slow_kind_of(stem: str | Path) -> str:
+    """The kind of a trained slow branch, as its checkpoint declares it (checkpoints before the kinds existed are
+    end-to-end ViTs)."""
+    return read_checkpoint_meta(stem).get("branch_kind", "vit")
+
+
+def load_slow_branch(stem: str | Path):
+    """The trained slow branch at ``stem``, of the kind its checkpoint declares: ``ViTSlowBranch`` or
+    ``perception.PerceivePlanBranch`` (both ``plan(scene) -> poses``)."""
+    kind = slow_kind_of(stem)
+    if kind == "perceive_plan":
+        from .perception import load_perception
+
+        return load_perception(stem)
+    return ViTSlowBranch(load_branch(stem, "slow"))
+
+
 def train_branch(name: str, scenes: Sequence[Scene], out_dir: str | Path, *, epochs: int, batch_size: int = 16,
                  lr: float = 1e-3, seed: int = 0, progress: bool = True, head: str = "mlp",
                  stem_name: str | None = None) -> Path:
@@ -69,17 +104,30 @@ def train_branch(name: str, scenes: Sequence[Scene], out_dir: str | Path, *, epo
     target = torch.from_numpy(np.stack([s.expert_poses for s in scenes])).float()
     if head == "diffusion":
         model.head.set_anchors((target / POSE_SCALE).numpy())
+    renderer = Renderer(CameraConfig(cfg.img_w, cfg.img_h))
+    data = [branch_inputs(s, cfg, renderer) for s in scenes]
+    images = torch.from_numpy(np.stack([d[0] for d in data]))  # uint8 [N, F, H, W, 3]
+    status = torch.from_numpy(np.stack([d[1] for d in data]))
+
+    def batch_loss(idx: torch.Tensor) -> torch.Tensor:
+        return model.loss(images[idx].float().div_(255.0).movedim(-1, -3), status[idx], target[idx])
+
+    return fit_epochs(model, len(scenes), batch_loss, out, stem_name, epochs=epochs, batch_size=batch_size, lr=lr,
+                      seed=seed, progress=progress, desc=f"train {name}", expected=_expected(model))
+
+
+def fit_epochs(model: torch.nn.Module, n_items: int, batch_loss, out: Path, stem_name: str, *, epochs: int,
+               batch_size: int, lr: float, seed: int, progress: bool, desc: str, expected: dict) -> Path:
+    """The epochs of a branch's training, resumable: AdamW + cosine schedule over shuffled batches of
+    ``batch_loss(indices)``, one checkpoint per epoch (``stem_name_last``, ``expected`` = the architecture it
+    must load into) with the optimiser's state beside it; the final weights go to ``out/stem_name``."""
     start = 0
     last = out / f"{stem_name}_last"
     optim_stem = out / f"{stem_name}_last_optim"
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     if last.with_suffix(".json").exists():  # resume: weights (and anchors) of the last finished epoch
-        meta = load_checkpoint(last, model, expected=_expected(model))
+        meta = load_checkpoint(last, model, expected=expected)
         start = int(meta["epochs_done"])
-    renderer = Renderer(CameraConfig(cfg.img_w, cfg.img_h))
-    data = [branch_inputs(s, cfg, renderer) for s in scenes]
-    images = torch.from_numpy(np.stack([d[0] for d in data]))  # uint8 [N, F, H, W, 3]
-    status = torch.from_numpy(np.stack([d[1] for d in data]))
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(epochs, 1))
     for _ in range(start):
         sched.step()
@@ -97,33 +145,34 @@ def train_branch(name: str, scenes: Sequence[Scene], out_dir: str | Path, *, epo
             warnings.warn(f"{optim_stem}: no optimizer state of epoch {start}; AdamW moments restart", stacklevel=2)
     rng = np.random.default_rng(seed)
     for _ in range(start):  # the shuffles of the finished epochs
-        rng.permutation(len(scenes))
+        rng.permutation(n_items)
     bar = range(start, epochs)
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(bar, desc=f"train {name}", unit="epoch", initial=start, total=epochs)
+        bar = tqdm(bar, desc=desc, unit="epoch", initial=start, total=epochs)
     model.train()
     history = []
     for epoch in bar:
-        order = rng.permutation(len(scenes))
+        order = rng.permutation(n_items)
         tot = 0.0
         for i in range(0, len(order), batch_size):
             idx = torch.from_numpy(order[i:i + batch_size])
-            loss = model.loss(images[idx].float().div_(255.0).movedim(-1, -3), status[idx], target[idx])
+            loss = batch_loss(idx)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
             opt.step()
             tot += float(loss.detach()) * len(idx)
         sched.step()
-        history.append(tot / len(scenes))
+        history.append(tot / n_items)
         if progress:
-            bar.set_postfix(l1=f"{history[-1]:.4f}")
+            bar.set_postfix(loss=f"{history[-1]:.4f}")
         save_optimizer(optim_stem, opt, {"epochs_done": epoch + 1, "torch_rng": torch.get_rng_state().tolist()})
         save_checkpoint(last, model, {**model.describe(), "epochs_done": epoch + 1, "loss": history[-1]})
     meta = read_checkpoint_meta(last)
     model.eval()
+    final = out / stem_name
     save_checkpoint(final, model, {k: v for k, v in meta.items() if k not in
                                    ("format_version", "package_version", "tensors", "safetensors_sha256")})
     return final
