@@ -155,7 +155,8 @@ def train_sft_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benc
 def train_rl_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, benchmark: Optional[str] = BENCH_OPT,
                  executor: Optional[str] = EXEC_OPT, threads: int = THREADS_OPT, force: bool = FORCE_OPT,
                  overrides: Optional[list[str]] = OVERRIDES):
-    """Rounds of behaviour rollouts + offline RL from the SFT gates, for each of ``train.algos`` (grpo, ppo)."""
+    """Rounds of behaviour rollouts + offline RL from the SFT gates, for each of ``train.algos`` (grpo, ppo), and
+    from untrained gates for each of ``train.rl_only``."""
     from .core.pipeline import train_rl_stages, train_sft_stages
 
     cfg = _pipeline_config(config, benchmark, executor, overrides, out=out)
@@ -165,6 +166,9 @@ def train_rl_cmd(out: Path = OUT_OPT, config: Optional[Path] = CONFIG_OPT, bench
         train_sft_stages(run, cfg.train.seeds)  # a gate of another SFT configuration is refused, not trained on
         for (a, seed), final in train_rl_stages(run, cfg.train.algos, cfg.train.seeds).items():
             typer.echo(f"{a} seed {seed}: {final}")
+        if cfg.train.rl_only:
+            for (a, seed), final in train_rl_stages(run, cfg.train.rl_only, cfg.train.seeds, base="init").items():
+                typer.echo(f"{a} (RL only) seed {seed}: {final}")
     finally:
         run.close()
 

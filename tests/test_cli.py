@@ -278,6 +278,34 @@ def test_shared_first_round_rollouts_survive_an_rl_change(tmp_path):
     assert (out / "models" / "sft_grpo_seed0.safetensors").read_bytes() != grpo
 
 
+def test_rl_only_rows_train_from_an_untrained_gate_and_do_not_depend_on_sft(tmp_path):
+    """train.rl_only trains GRPO from an untrained gate of the seed (row "grpo", the paper's NAVSIM gate): round 0
+    rolls out that gate, the row is evaluated beside the SFT rows, and an SFT-only change under --force leaves
+    the RL-only gate and its rollouts alone (its stages do not build on SFT)."""
+    from asscg.core.checkpoint import read_checkpoint_meta
+
+    out = tmp_path / "r"
+    assert cli("demo", "--benchmark", "synthetic", "--out", str(out), "executor=serial", *TINY,
+               "train.algos=[grpo]", "train.rl_only=[grpo]", "eval.learned=[sft,sft_grpo,grpo]",
+               "eval.policies=[never]") == 0
+    models = out / "models"
+    assert (models / "init_seed0.safetensors").exists() and (models / "grpo_seed0.safetensors").exists()
+    assert read_checkpoint_meta(models / "grpo_seed0")["row"] == "grpo"
+    assert (out / "logs" / "init_seed0_round0").is_dir() and (out / "logs" / "sft_seed0_round0").is_dir()
+    rows = {r["policy"]: r for r in json.loads((out / "results.json").read_text())["rows"]}
+    assert {"sft", "sft_grpo", "grpo", "never"} <= set(rows) and rows["grpo"]["learned"]
+    rl_only = (models / "grpo_seed0.safetensors").read_bytes()
+    sft_grpo = (models / "sft_grpo_seed0.safetensors").read_bytes()
+    assert rl_only != sft_grpo
+    assert cli("train-rl", "--out", str(out), "sft.epochs=3", "--force") == 0
+    assert (models / "grpo_seed0.safetensors").read_bytes() == rl_only  # untouched by an SFT change
+    assert (models / "sft_grpo_seed0.safetensors").read_bytes() != sft_grpo  # retrained on the new SFT gate
+    with pytest.raises(Exception, match="train.rl_only: unknown algorithm 'dqn'"):
+        from asscg.core.pipeline import TrainConfig
+
+        TrainConfig(rl_only=("dqn",))
+
+
 def test_eval_runtime_probe_runs_trained_gates_under_delayed_queries(tmp_path):
     """eval.runtime evaluates the gates trained under ``runtime`` with every Query landing later (the paper's
     delayed-query probe): the gates are accepted, the rows change, the results say which runtime made them."""

@@ -39,7 +39,8 @@ from .records import EpisodeArrays, EpisodeRecord
 from .report import aggregate, flag_collapse, write_results
 from .runtime import RuntimeConfig
 from .sampling import BehaviourConfig
-from .stages import BEHAVIOUR_KEYS, RL_KEYS, SCHEDULE_KEYS, SFT_KEYS, StageBook
+from .stages import (BEHAVIOUR_KEYS, INIT_KEYS, RL_KEYS, RL_ONLY_BEHAVIOUR_KEYS, RL_ONLY_KEYS, SCHEDULE_KEYS, SFT_KEYS,
+                     StageBook)
 from .suite import make_adapter, make_suite, resolved_options
 from .tasks import EpisodeTask, GroupTask, PolicySpec, SuiteRef, load_gate, run_group_task, run_task, save_gate
 from .train.rl import RLConfig, train_rl
@@ -96,20 +97,25 @@ class TrainConfig:
 
     Attributes:
         seeds: training seeds; learned rows report mean ± std over them.
-        algos: RL algorithms after SFT ("grpo", "ppo"); empty = SFT only.
+        algos: RL algorithms after SFT ("grpo", "ppo"; rows sft_grpo, sft_ppo); empty = SFT only.
+        rl_only: RL algorithms trained from an untrained gate instead (rows grpo, ppo; the paper's NAVSIM gate
+            is trained with RL only): the same rounds and settings, the behaviour of round 0 is the untrained
+            gate's and the KL reference is that gate.
         rounds: collect -> train rounds per algorithm.
         allowed_actions: restrict the gate's actions (e.g. [0, 1] = without DROP); None = all.
     """
 
     seeds: tuple[int, ...] = (0,)
     algos: tuple[str, ...] = ("grpo", "ppo")
+    rl_only: tuple[str, ...] = ()
     rounds: int = 2
     allowed_actions: tuple[int, ...] | None = None
 
     def __post_init__(self):
-        for algo in self.algos:
-            if algo not in ("grpo", "ppo"):
-                raise ValueError(f"train.algos: unknown algorithm {algo!r}; expected grpo or ppo")
+        for field_name in ("algos", "rl_only"):
+            for algo in getattr(self, field_name):
+                if algo not in ("grpo", "ppo"):
+                    raise ValueError(f"train.{field_name}: unknown algorithm {algo!r}; expected grpo or ppo")
         if self.rounds < 1:
             raise ValueError(f"train.rounds must be >= 1, got {self.rounds}")
         if not self.seeds:
@@ -124,7 +130,8 @@ class EvalConfig:
         split: the evaluation split (None = the suite's test split).
         policies: fixed / hand-designed rows ("every_K" for the strides), suite extras ("optimum"), and
             "oracle": per scene the best of the fixed schedule rows evaluated with it (privileged).
-        learned: learned rows to evaluate when their checkpoints exist ("sft", "sft_ppo", "sft_grpo").
+        learned: learned rows to evaluate when their checkpoints exist ("sft", "sft_ppo", "sft_grpo"; the RL-only
+            "grpo", "ppo").
         random_seeds: rollout seeds averaged for the random rows.
         max_per_type: use only the first N scenes of each type.
         planners: the suite's reference planners to add as rows (each run alone with ``never``).
@@ -441,45 +448,50 @@ def train_rl_round(job: RLRoundJob) -> str:
     return job.out
 
 
-def train_rl_stages(run: Run, algos: Sequence[str], seeds: Sequence[int]) -> dict[tuple[str, int], Path]:
+def train_rl_stages(run: Run, algos: Sequence[str], seeds: Sequence[int], base: str = "sft"
+                    ) -> dict[tuple[str, int], Path]:
     """Stage 3 for every (algorithm, seed): rounds of behaviour collection and offline RL from each seed's SFT
-    gate; returns the final checkpoint per pair.
+    gate (``base`` "sft": rows sft_<algo>) or from an untrained gate (``base`` "init": the RL-only rows <algo>);
+    returns the final checkpoint per pair.
 
     The pairs advance in lockstep, round by round: each pair's behaviour rollouts run through the executor (in
     parallel over scenes), then every pair's update of that round runs as one job of a single executor call, so
     the updates of different seeds and algorithms use all workers (one by one, an update leaves all but one core
     idle). Each update is seeded by its own config; the order in which they run does not change any result.
 
-    Round 0 rolls out the seed's SFT gate with the same rollout seeds whatever the algorithm, so its episodes are
-    the same for GRPO and PPO: they are collected once per seed (``logs/sft_seed{S}_round0``) and both train on
-    them, which halves the behaviour rollouts of a one-round run."""
+    Round 0 rolls out the seed's starting gate with the same rollout seeds whatever the algorithm, so its episodes
+    are the same for GRPO and PPO: they are collected once per seed (``logs/{base}_seed{S}_round0``) and both
+    train on them, which halves the behaviour rollouts of a one-round run."""
+    if base not in ("sft", "init"):
+        raise ValueError(f"train_rl_stages: base must be 'sft' or 'init', got {base!r}")
+    behaviour_keys, rl_keys = (BEHAVIOUR_KEYS, RL_KEYS) if base == "sft" else (RL_ONLY_BEHAVIOUR_KEYS, RL_ONLY_KEYS)
     pending: list[tuple[str, int]] = []
     finals: dict[tuple[str, int], Path] = {}
     for algo in algos:
         for seed in seeds:
-            row = f"sft_{algo}"
+            row = _rl_row(algo, base)
             final = run.ckpt(row, seed)
-            shared = _behaviour_log(run, row, seed, 0)
-            run.stages.claim(shared.name, BEHAVIOUR_KEYS, [shared])
+            shared = _behaviour_log(run, row, seed, 0, base)
+            run.stages.claim(shared.name, behaviour_keys, [shared])
             rounds = [p for r in range(max(run.cfg.train.rounds, _last_round(run, row, seed) + 1))
-                      for p in _checkpoint_files(run.ckpt(f"{row}_round{r}", seed)) + [_behaviour_log(run, row, seed, r)]
-                      if p != shared]
-            run.stages.claim(final.name, RL_KEYS, _checkpoint_files(final) + rounds)
+                      for p in _checkpoint_files(run.ckpt(f"{row}_round{r}", seed))
+                      + [_behaviour_log(run, row, seed, r, base)] if p != shared]
+            run.stages.claim(final.name, rl_keys, _checkpoint_files(final) + rounds)
             finals[(algo, seed)] = final
             if not final.with_suffix(".json").exists():
-                check_gate(run, run.ckpt("sft", seed))
+                check_gate(run, _start_gate(run, base, seed))
                 pending.append((algo, seed))
     for r in range(run.cfg.train.rounds):
         jobs = []
         for algo, seed in pending:
-            row = f"sft_{algo}"
+            row = _rl_row(algo, base)
             stem = run.ckpt(f"{row}_round{r}", seed)
             if stem.with_suffix(".json").exists():
                 continue
-            start = run.ckpt(f"{row}_round{r - 1}", seed) if r else run.ckpt("sft", seed)
-            ids = collect_behaviour(run, start, row if r else "sft", seed, r, load=False)
-            jobs.append(RLRoundJob(str(start), str(run.ckpt("sft", seed)),
-                                   str(_behaviour_log(run, row, seed, r)), tuple(ids), str(stem),
+            start = run.ckpt(f"{row}_round{r - 1}", seed) if r else run.ckpt(base, seed)
+            ids = collect_behaviour(run, start, row if r else base, seed, r, load=False)
+            jobs.append(RLRoundJob(str(start), str(run.ckpt(base, seed)),
+                                   str(_behaviour_log(run, row, seed, r, base)), tuple(ids), str(stem),
                                    dataclasses.replace(run.cfg.rl, algo=algo, seed=seed * 100 + r),
                                    run.space.costly, run.space, {"row": row, "seed": seed, "round": r}))
         if jobs:
@@ -488,7 +500,7 @@ def train_rl_stages(run: Run, algos: Sequence[str], seeds: Sequence[int]) -> dic
             else:
                 run.executor.map(train_rl_round, jobs, desc=f"rl round {r} ({len(jobs)} updates)")
     for algo, seed in pending:
-        row = f"sft_{algo}"
+        row = _rl_row(algo, base)
         model, meta = load_gate(run.ckpt(f"{row}_round{run.cfg.train.rounds - 1}", seed))
         save_gate(finals[(algo, seed)], model, run.space,
                   {**{k: meta[k] for k in ("train_stats", "rl") if k in meta}, "row": row, "seed": seed,
@@ -496,9 +508,24 @@ def train_rl_stages(run: Run, algos: Sequence[str], seeds: Sequence[int]) -> dic
     return finals
 
 
-def _behaviour_log(run: Run, row: str, seed: int, round_idx: int) -> Path:
+def _rl_row(algo: str, base: str) -> str:
+    return f"sft_{algo}" if base == "sft" else algo
+
+
+def _start_gate(run: Run, base: str, seed: int) -> Path:
+    """The gate round 0 starts from: the seed's SFT gate, or an untrained gate of the seed (made here once, a
+    stage of its own)."""
+    stem = run.ckpt(base, seed)
+    if base == "init":
+        run.stages.claim(stem.name, INIT_KEYS, _checkpoint_files(stem))
+        if not stem.with_suffix(".json").exists():
+            save_gate(stem, _new_gate(run, seed), run.space, {"row": "init", "seed": seed})
+    return stem
+
+
+def _behaviour_log(run: Run, row: str, seed: int, round_idx: int, base: str = "sft") -> Path:
     """The behaviour log one (row, seed) trains on in ``round_idx``; round 0's is shared by every algorithm."""
-    return run.out / "logs" / (f"sft_seed{seed}_round0" if round_idx == 0 else f"{row}_seed{seed}_round{round_idx}")
+    return run.out / "logs" / (f"{base}_seed{seed}_round0" if round_idx == 0 else f"{row}_seed{seed}_round{round_idx}")
 
 
 def _checkpoint_files(stem: Path) -> list[Path]:
@@ -530,6 +557,8 @@ def train_sft_stages(run: Run, seeds: Sequence[int]) -> dict[int, Path]:
 def train_all(run: Run) -> None:
     train_sft_stages(run, run.cfg.train.seeds)
     train_rl_stages(run, run.cfg.train.algos, run.cfg.train.seeds)
+    if run.cfg.train.rl_only:
+        train_rl_stages(run, run.cfg.train.rl_only, run.cfg.train.seeds, base="init")
 
 
 def _policy_spec(run: Run, name: str, ratio: Sequence[float] | None) -> PolicySpec:
@@ -613,7 +642,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         book = StageBook(run.models_dir.parent, stage_config(run.cfg, run.assets), defaults=_STAGE_DEFAULTS)
         for _, stem in stems:  # fail here, with the mismatch named, rather than inside a worker
             check_gate(run, stem)
-            book.check(stem.name, SFT_KEYS if row == "sft" else RL_KEYS)
+            book.check(stem.name, SFT_KEYS if row == "sft" else RL_ONLY_KEYS if row in ("grpo", "ppo") else RL_KEYS)
         tasks = [make_task(PolicySpec("learned", row, checkpoint=str(stem), allowed_actions=run.cfg.train.allowed_actions),
                           sc, seed=0, rollout=seed, save=row) for seed, stem in stems for sc in scenes]
         eps = run.run_cached(tasks, f"eval {row}")

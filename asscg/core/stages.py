@@ -26,6 +26,12 @@ SFT_KEYS = SCHEDULE_KEYS + ("gate", "sft")
 #: The first RL round's behaviour rollouts come from the SFT gate alone, so every algorithm shares them.
 BEHAVIOUR_KEYS = SFT_KEYS + ("behaviour", "collect.rollouts", "train.allowed_actions")
 RL_KEYS = BEHAVIOUR_KEYS + ("rl", "train.rounds")
+#: An untrained gate (the start of an RL-only row) depends on its architecture and the suite's sizes alone; the
+#: RL-only rows' stages build on it, not on the schedules or SFT.
+INIT_KEYS = ("benchmark", "gate")
+RL_ONLY_BEHAVIOUR_KEYS = INIT_KEYS + ("runtime", "collect.split", "collect.max_per_type", "behaviour",
+                                      "collect.rollouts", "train.allowed_actions")
+RL_ONLY_KEYS = RL_ONLY_BEHAVIOUR_KEYS + ("rl", "train.rounds")
 
 
 class StageMismatch(ValueError):
