@@ -7,7 +7,8 @@ scenes and, at every lambda_call, rounds of ``collect_behaviour`` on those scene
 settings otherwise). The rollout seeds are dealt round-robin into ``--folds`` folds (default: one fold per seed), so
 the snapshots of one rollout never sit on both sides. A held-out scene scores the branch the greedy gate picks
 (the branches are deterministic: the schedule episodes hold both scores). Prints held-out PDMS and slow usage per
-setting; writes OUT/gate_cv.json.
+setting, and the winner AUC: how well the gate's p(SLOW) ranks the held-out scenes where one branch beats the
+other by >= 1 PDMS (mean over folds and seeds); writes OUT/gate_cv.json.
 
     .venv/bin/python bench/navsim_gate_cv.py --branches RUN/branches --out runs/navsim_gate_cv --lambdas 0,0.003,0.01
 """
@@ -27,6 +28,16 @@ from asscg.core.pipeline import PipelineConfig, Run, collect_behaviour, collect_
 from asscg.core.tasks import load_gate, save_gate
 from asscg.core.train.rl import train_rl
 from asscg.core.train.sft import best_schedule_labels, train_sft
+
+
+def auc(scores: np.ndarray, positive: np.ndarray) -> float | None:
+    """Area under the ROC curve of ``scores`` for the ``positive`` labels (Mann-Whitney, ties count half);
+    None without both classes."""
+    pos, neg = scores[positive], scores[~positive]
+    if not len(pos) or not len(neg):
+        return None
+    greater = (pos[:, None] > neg[None]).sum() + 0.5 * (pos[:, None] == neg[None]).sum()
+    return float(greater / (len(pos) * len(neg)))
 
 
 def p_slow(model, episodes) -> np.ndarray:
@@ -75,6 +86,14 @@ def main() -> None:
         def scored(test: list[str], pick_slow: np.ndarray) -> tuple[float, float]:
             return float(np.mean([slow[s] if x else fast[s] for s, x in zip(test, pick_slow)])), float(np.mean(pick_slow))
 
+        aucs: dict[str, list] = {}
+
+        def winner_auc(key: str, test: list[str], p: np.ndarray) -> None:
+            """How well the gate's p(SLOW) ranks the held-out scenes where one branch wins by >= 1 PDMS."""
+            d = np.array([slow[s] - fast[s] for s in test])
+            decided = np.abs(d) >= 1.0
+            aucs.setdefault(key, []).append(auc(p[decided], d[decided] > 0))
+
         cv = run.models_dir / "cv"
         for held in range(n_folds):
             train = [s for s in scene_ids if fold_of[seed_of(s)] != held]
@@ -92,7 +111,9 @@ def main() -> None:
                     train_sft(model, labels, dataclasses.replace(cfg.sft, seed=seed))
                     save_gate(sl_stem, model, space, {"row": "sft", "seed": seed, "fold": held})
                 reference, _ = load_gate(sl_stem)
-                res["sl"].append(scored(test, p_slow(reference, test_eps) > 0.5))
+                p_sl = p_slow(reference, test_eps)
+                res["sl"].append(scored(test, p_sl > 0.5))
+                winner_auc("sl", test, p_sl)
                 for lam in lambdas:
                     tag = f"cv_f{held}_l{lam:g}"
                     current = sl_stem
@@ -108,13 +129,19 @@ def main() -> None:
                                                            "rl": dataclasses.asdict(rl)})
                         current = stem
                     model, _ = load_gate(current)
-                    res[f"rl_{lam:g}"].append(scored(test, p_slow(model, test_eps) > 0.5))
+                    p_rl = p_slow(model, test_eps)
+                    res[f"rl_{lam:g}"].append(scored(test, p_rl > 0.5))
+                    winner_auc(f"rl_{lam:g}", test, p_rl)
     finally:
         run.close()
     summary = {k: {"pdms": float(np.mean([v[0] for v in vals])), "slow_share": float(np.mean([v[1] for v in vals]))}
                for k, vals in res.items()}
+    for k, vals in aucs.items():
+        found = [a for a in vals if a is not None]
+        summary[k]["winner_auc"] = float(np.mean(found)) if found else None
     for k, v in summary.items():
-        print(f"{k:>10}: held-out PDMS {v['pdms']:.2f}  slow {100 * v['slow_share']:.0f} %")
+        tail = f"  winner AUC {v['winner_auc']:.3f}" if v.get("winner_auc") is not None else ""
+        print(f"{k:>10}: held-out PDMS {v['pdms']:.2f}  slow {100 * v['slow_share']:.0f} %{tail}")
     fold_seeds = [[sd for sd in seeds if fold_of[sd] == f] for f in range(n_folds)]
     atomic_write_json(args.out / "gate_cv.json", {"folds": fold_seeds, "rounds": args.rounds, "seeds": args.seeds,
                                                   "consistency": args.consistency, "lambdas": lambdas,
