@@ -36,7 +36,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 AVX2 = {"ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2", "MKL_CBWR": "AVX2",
         "ONEDNN_MAX_CPU_ISA": "AVX2"}
-CONDITIONS = {"native": {}, "native again": {}, "avx2 kernels": AVX2}
+#: The most portable kernels the libraries offer: ATen's scalar kernels, MKL's "compatible" conditional numerical
+#: reproducibility branch, oneDNN capped at SSE4.1.
+PORTABLE = {"ATEN_CPU_CAPABILITY": "default", "MKL_CBWR": "COMPATIBLE", "ONEDNN_MAX_CPU_ISA": "SSE41"}
+CONDITIONS = {"native": {}, "native again": {}, "avx2 kernels": AVX2, "portable kernels": PORTABLE}
 SYNTHETIC = ["benchmark.options={n_train: 6, n_val: 2, n_test: 4, slow_work: 2}", "train.seeds=[0]",
              "train.algos=[grpo]", "train.rounds=1", "executor=serial"]
 
@@ -58,6 +61,20 @@ frames = (10, 30, 50, 70, 90)
 scenes = scenes_of_rollout("changing_lane", 3, frames) + scenes_of_rollout("stopping_with_lead", 4, frames)
 Path(sys.argv[1]).write_bytes(pickle.dumps(scenes))
 """
+
+
+def _platform() -> dict:
+    """The CPU model, the Python packages whose kernels decide the bits, and their versions."""
+    import platform
+
+    import numpy
+    import torch
+
+    model = next((ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text().splitlines()
+                  if ln.startswith("model name")), platform.processor()) if Path("/proc/cpuinfo").exists() \
+        else platform.processor()
+    return {"cpu": model, "machine": platform.machine(), "torch": torch.__version__, "numpy": numpy.__version__,
+            "native_capability": torch.backends.cpu.get_cpu_capability()}
 
 
 def _sha(path: Path) -> str:
@@ -95,6 +112,7 @@ def main() -> None:
         work = Path(tmp)
         scenes = work / "scenes.pkl"  # generated once: every condition trains on the same scenes
         _run([sys.executable, "-c", _SCENES, str(scenes)], {})
+        scenes_sha = _sha(scenes)[:16]  # the training scenes themselves (numpy's kernels could change them too)
         results = {name: condition(name, env, work, scenes) for name, env in CONDITIONS.items()}
     base = results["native"]
     print("| condition | kernels | navsim branch weights | synthetic SFT / GRPO weights | synthetic rows |")
@@ -103,8 +121,8 @@ def main() -> None:
         same = lambda k: "same" if r[k] == base[k] else "differ"  # noqa: E731
         print(f"| {name} | {r['cpu_capability']} | {r['navsim_fast_branch_sha256']} ({same('navsim_fast_branch_sha256')})"
               f" | {same('synthetic_sft_sha256')} / {same('synthetic_sft_grpo_sha256')} | {same('synthetic_rows')} |")
-    Path(args.out).write_text(json.dumps({"command": "python bench/isa_determinism.py", "conditions": results},
-                                         indent=2) + "\n")
+    Path(args.out).write_text(json.dumps({"command": "python bench/isa_determinism.py", "platform": _platform(),
+                                          "scenes_sha256": scenes_sha, "conditions": results}, indent=2) + "\n")
     print(f"wrote {args.out}")
 
 
