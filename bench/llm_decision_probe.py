@@ -19,7 +19,7 @@ import time
 import numpy as np
 import torch
 
-from asscg.adapters.nuplan_like.fastslow.slow_planner import LANES
+from asscg.adapters.nuplan_like.fastslow.slow_planner import LANES, RISKS
 from asscg.adapters.nuplan_like.llm.distill import spread_frames, collect_pairs, majority_agreement
 from asscg.adapters.nuplan_like.llm.grammar import parse_answer
 from asscg.core.io import atomic_write_json
@@ -61,13 +61,18 @@ def features(prompt: str) -> np.ndarray:
     x += [kv.get("s", 100.0), kv.get("d", 0.0)]
     walks = by_head["crosswalks"][0].split()[1:]
     x += [_kv(walks[:1]).get("s", 100.0) if walks else 100.0]
-    lanes = {ln.split()[1]: ln.split()[2:] for ln in by_head.get("lane", [])}  # prompt version 3
+    lanes = {ln.split()[1]: ln.split()[2:] for ln in by_head.get("lane", [])}  # prompt version 4
     for name in LANES:
         tok = lanes.get(name, [])
         for part in ("lead", "rear"):
             rest = tok[tok.index(part) + 1:] if part in tok else []
             kv = _kv(rest[:2]) if rest and rest[0] != "none" else {}
             x += [float(bool(kv)), kv.get("s", 0.0), kv.get("v", 0.0)]
+        for part in ("plan", "yield"):  # the lane's full-speed (and yielding) plan summary
+            rest = tok[tok.index(part) + 1:tok.index(part) + 4] if part in tok else []
+            kv = _kv(rest)
+            risk = next((t.split("=")[1] for t in rest if t.startswith("risk=")), None)
+            x += [float(bool(rest)), kv.get("reach", 0.0), kv.get("end", 0.0)] + [float(risk == r) for r in RISKS]
     rows = [ln for ln in lines if ln.split(" ", 1)[0] in KINDS]
     for i in range(N_AGENTS):
         if i < len(rows):

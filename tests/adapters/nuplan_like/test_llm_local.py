@@ -42,7 +42,10 @@ def test_schema_constrained_decoding_keeps_the_answer_in_the_grammar():
 
     obs = build_observation(run_frames("stopping_with_lead", 1, "idm", frames=3))
     lm = LocalCausalLM(DRIVING_LM_DIR)
-    msgs = [{"role": "user", "content": render_prompt(obs, {"route": 0.0, "right": -4.0})}]
+    from asscg.adapters.nuplan_like.fastslow.slow_planner import LaneSummary
+
+    lanes = {"route": LaneSummary(0.0, 60.0, 8.0, "none"), "right": LaneSummary(-4.0, 70.0, 9.0, "close")}
+    msgs = [{"role": "user", "content": render_prompt(obs, lanes)}]
     for targets in (("route", "right"), ("right",)):
         gen = lm.generate(msgs, 64, schema=answer_schema(targets))
         assert parse_answer(gen.text, targets).lane in targets and gen.finish_reason == "stop"

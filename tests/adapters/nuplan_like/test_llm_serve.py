@@ -66,16 +66,17 @@ def test_serve_slow_answers_openai_clients_and_drives_an_episode(server):
     obs = build_observation(run_frames(SCENE.scenario_type, SCENE.seed, "idm", frames=2))
     planner = DeliberativePlanner(budget=0)
     targets = planner.lane_targets(obs)
-    reply = backend.complete(messages(obs, planner.lane_target_offsets(obs)))
+    lanes = planner.lane_summaries(obs)
+    reply = backend.complete(messages(obs, lanes))
     assert parse_answer(reply.text, targets).lane in targets and reply.wall_s > 0
     # the server's own record of the call: token counts and the model's compute time
     import httpx
 
     raw = httpx.post(f"http://127.0.0.1:{port}/v1/chat/completions",
-                     json={"messages": messages(obs, {"route": 0.0}), "max_tokens": 48}, timeout=30).json()
+                     json={"messages": messages(obs, {"route": lanes["route"]}), "max_tokens": 48}, timeout=30).json()
     assert raw["usage"]["completion_tokens"] > 0 and raw["usage"]["compute_s"] > 0
-    assert httpx.post(f"http://127.0.0.1:{port}/v1/chat/completions",
-                      json={"model": "other", "messages": messages(obs, {"route": 0.0})}, timeout=30).status_code == 404
+    other = {"model": "other", "messages": messages(obs, {"route": lanes["route"]})}
+    assert httpx.post(f"http://127.0.0.1:{port}/v1/chat/completions", json=other, timeout=30).status_code == 404
     # an episode prefix with the served planner: every query answers, lands, and is logged as the frame's intent
     ad = FastSlowAdapter(weights=None, slow=LanguageSlowPlanner(backend))
     ep = run_episode(_bench(8), ad, make_policy("every_4"), SCENE)

@@ -1,6 +1,7 @@
 """The language-model slow planner's text interface: prompt rendering, answer grammar, and the answer encoded into
 the deliberative planner's guidance latent (no language model needed)."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -25,10 +26,10 @@ def scene():
 
 def test_prompt_is_deterministic_compact_and_names_what_matters(scene):
     obs, planner, _ = scene
-    targets = planner.lane_target_offsets(obs)
+    targets = planner.lane_summaries(obs)
     assert tuple(targets) == planner.lane_targets(obs)
     text = render_prompt(obs, targets)
-    assert text == render_prompt(obs, targets)  # a pure function of the observation
+    assert text == render_prompt(obs, targets)  # a pure function of the observation and the lane summaries
     lines = text.splitlines()
     assert lines[0] == f"frame {obs.frame} t={obs.time_s:.1f}s"  # the scene, not the benchmark's label of it
     assert obs.scenario_type not in text
@@ -40,15 +41,43 @@ def test_prompt_is_deterministic_compact_and_names_what_matters(scene):
     # one line per target: its nearest vehicle ahead and behind (or none), as the planner's search sees the lanes
     for name, ln in zip(targets, lines[6:6 + k]):
         assert ln.startswith(f"lane {name} lead ") and " rear " in ln
+        summary = targets[name]
+        assert f" plan reach={round(summary.reach_m)} end={summary.end_speed:.1f} risk={summary.risk}" in ln
+        assert (" yield reach=" in ln) == (summary.yield_reach_m is not None)
     n = int(lines[6 + k].split()[1])
     assert len(lines) == 7 + k + n and 0 < n <= 8
     assert any(ln.startswith("ped ") for ln in lines[7 + k:])  # the crossing pedestrians are in it
     assert "crosswalks s=" in text
-    assert len(text) < 800
+    assert len(text) < 1000
     msgs = messages(obs, targets)
     assert msgs[0] == {"role": "system", "content": SYSTEM_PROMPT} and msgs[1]["content"] == text
-    with pytest.raises(TypeError, match="targets must map each lane target to its offset"):
+    with pytest.raises(TypeError, match="lanes must map each lane target to its LaneSummary"):
         render_prompt(obs, tuple(targets))
+    with pytest.raises(TypeError, match="lanes must map each lane target to its LaneSummary"):
+        render_prompt(obs, planner.lane_target_offsets(obs))
+    with pytest.raises(ValueError, match="lane risk must be one of .*route: 'maybe'"):
+        render_prompt(obs, {"route": dataclasses.replace(targets["route"], risk="maybe")})
+
+
+def test_lane_summaries_are_the_full_speed_candidates_of_the_planners_own_view(scene):
+    """Each target's summary is the plan the search rolls out at speed factor 1 under the planner's (noisy)
+    perception: the rollout of that key reaches as far and ends as fast; a yield plan exists exactly where
+    crossing traffic occupies the corridor, and it does not reach further than going."""
+    obs, planner, _ = scene
+    summaries = planner.lane_summaries(obs)
+    assert tuple(summaries) == planner.lane_targets(obs)
+    assert {k: v.offset_m for k, v in summaries.items()} == planner.lane_target_offsets(obs)
+    for lane, sm in summaries.items():
+        dec = planner.rollout(obs, lane, 1.0, yields=False)
+        assert sm.reach_m == pytest.approx(float(dec.s[-1])) and sm.end_speed == pytest.approx(float(dec.v[-1]))
+        assert sm.risk in ("none", "close", "unsafe")
+        if sm.yield_reach_m is not None:
+            assert sm.yield_reach_m <= sm.reach_m + 1e-6 and sm.yield_risk in ("none", "close", "unsafe")
+    # the pedestrians cross the route lane here: its yield plan is summarised
+    assert summaries["route"].yield_reach_m is not None
+    # another sensor-noise draw is another view: the summaries follow the planner's perception
+    other = DeliberativePlanner(budget=1, noise_seed=3).lane_summaries(obs)
+    assert tuple(other) == tuple(summaries)
 
 
 def test_grammar_round_trip_and_clear_errors():
@@ -125,7 +154,7 @@ def test_language_planner_plans_what_the_answer_says_and_raises_outside_the_gram
     dec = lp.plan(obs)
     assert dec.lane == "route" and dec.speed_factor == pytest.approx(0.4) and json.loads(dec.intent)["lane"] == "route"
     targets = lp.rollout.lane_targets(obs)
-    assert lp.last.prompt == render_prompt(obs, lp.rollout.lane_target_offsets(obs))
+    assert lp.last.prompt == render_prompt(obs, lp.rollout.lane_summaries(obs))
     assert lp.last.answer.speed_factor == 0.4
     # the backend is asked with the answer schema, its lane restricted to the targets the prompt offers
     schema = lp.backend.seen[0][1]
@@ -210,12 +239,12 @@ def test_lane_lines_name_the_nearest_vehicle_ahead_and_behind_in_each_target_lan
     obs = build_observation(run_frames("following_lane_with_lead", 1, "idm", frames=40))
     planner = DeliberativePlanner(budget=0)
     offsets = planner.lane_target_offsets(obs)
-    lines = render_prompt(obs, offsets).splitlines()
+    lines = render_prompt(obs, planner.lane_summaries(obs)).splitlines()
     rows = [dict(kv.split("=") for kv in ln.split()[1:]) for ln in lines if ln.split()[0] in ("car", "truck", "cyc")]
     checked = 0
     for name, off in offsets.items():
         tok = next(ln for ln in lines if ln.startswith(f"lane {name} ")).split()
-        lead, rear = tok[tok.index("lead") + 1:tok.index("rear")], tok[tok.index("rear") + 1:]
+        lead, rear = tok[tok.index("lead") + 1:tok.index("rear")], tok[tok.index("rear") + 1:tok.index("plan")]
         inside = [(int(r["s"]), float(r["v"])) for r in rows if abs(int(r["d"]) - round(off)) <= 1]
         for part, sign in ((lead, 1), (rear, -1)):
             cands = [c for c in inside if sign * c[0] > 0]
@@ -226,3 +255,16 @@ def test_lane_lines_name_the_nearest_vehicle_ahead_and_behind_in_each_target_lan
             assert sign * s > 0 and all(abs(s) <= abs(c[0]) for c in cands)
             checked += 1
     assert checked >= 3  # the scene has vehicles around the ego in the route lane and its neighbours
+
+
+def test_minority_decisions_are_oversampled_in_an_epoch():
+    from asscg.adapters.nuplan_like.llm.distill import DistillConfig, epoch_items
+
+    go = format_answer(DrivingAnswer("route", 1.0, False, False, "go"))
+    yields = format_answer(DrivingAnswer("route", 0.5, True, False, "yield"))
+    left = format_answer(DrivingAnswer("left", 1.0, False, False, "overtake"))
+    pairs = [{"answer": a} for a in (go, go, go, yields, left)]
+    assert epoch_items(pairs, 1) == [0, 1, 2, 3, 4]
+    assert epoch_items(pairs, 3) == [0, 1, 2, 3, 4, 3, 4, 3, 4]  # the majority answer (route, go) once
+    with pytest.raises(ValueError, match="minority_weight must be >= 1"):
+        DistillConfig(minority_weight=0)

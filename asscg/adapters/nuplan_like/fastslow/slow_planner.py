@@ -64,6 +64,39 @@ class SlowDecision:
     intent: str = ""
 
 
+@dataclass(frozen=True)
+class LaneSummary:
+    """One lane target as this planner's own perception and prediction see it: its full-speed plan (speed
+    factor 1, rolled out and scored exactly like a search candidate). What a scene describer of the slow stack's
+    view can say about a lane, without deciding anything (the language planner's prompt carries it).
+
+    Attributes:
+        offset_m: the target's lateral offset from the route centreline [m] (left +).
+        reach_m: arc length the plan covers in the 8 s horizon [m].
+        end_speed: its speed at 8 s [m/s].
+        risk: "unsafe" (it collides with a predicted agent or leaves the drivable area), "close" (time to
+            collision under the PDM threshold), else "none".
+        yield_reach_m / yield_end_speed / yield_risk: the same plan yielding to crossing agents (their
+            anticipating occupancy); None where no crossing agent occupies the target's corridor.
+    """
+
+    offset_m: float
+    reach_m: float
+    end_speed: float
+    risk: str
+    yield_reach_m: float | None = None
+    yield_end_speed: float | None = None
+    yield_risk: str | None = None
+
+
+RISKS = ("none", "close", "unsafe")
+
+
+def _risk(row) -> str:
+    mult, ttc = row[8], row[9]
+    return "unsafe" if mult <= 0 else ("close" if ttc <= 0 else "none")
+
+
 class DeliberativePlanner:
     """The slow planner (see the module docstring).
 
@@ -290,7 +323,18 @@ class DeliberativePlanner:
         return out
 
     def _context(self, obs: Observation):
-        """Perception, prediction and the lane points of the drivable-area check: what every rollout reads."""
+        """Perception, prediction and the lane points of the drivable-area check: what every rollout reads.
+
+        Kept for the last observation object (``lane_summaries`` then ``rollout`` of one query read it twice; the
+        reference held keeps the identity from being reused)."""
+        last = self.__dict__.get("_ctx_memo")
+        if last is not None and last[0] is obs:
+            return last[1]
+        ctx = self._context_of(obs)
+        self._ctx_memo = (obs, ctx)
+        return ctx
+
+    def _context_of(self, obs: Observation):
         per = self.perceive(obs)
         fxy, fh, speed = self.predict(obs, per)
         ego = obs.ego
@@ -331,6 +375,20 @@ class DeliberativePlanner:
     def lane_target_offsets(self, obs: Observation) -> dict[str, float]:
         """:meth:`lane_targets` with each target's lateral offset from the route centreline [m] (left +)."""
         return dict(self._lane_targets(obs))
+
+    def lane_summaries(self, obs: Observation) -> dict[str, LaneSummary]:
+        """:class:`LaneSummary` of each lane target at this frame (:meth:`lane_targets` order, ``route`` first)."""
+        per, fxy, fh, speed, lane_pts, lane_hw = self._context(obs)
+        cache: dict = {}
+        out = {}
+        for lane, off in self._lane_targets(obs):
+            rows = self._evaluate(obs, per, fxy, fh, speed, lane_pts, lane_hw, lane, off, (1.0,), cache)
+            plain = next(r for r in rows if not r[3])
+            crossing = next((r for r in rows if r[3]), None)
+            extra = {} if crossing is None else dict(
+                yield_reach_m=float(crossing[12]), yield_end_speed=float(crossing[6][-1]), yield_risk=_risk(crossing))
+            out[lane] = LaneSummary(float(off), float(plain[12]), float(plain[6][-1]), _risk(plain), **extra)
+        return out
 
     def rollout(self, obs: Observation, lane: str, speed_factor: float, yields: bool, stop: bool = False
                 ) -> SlowDecision:

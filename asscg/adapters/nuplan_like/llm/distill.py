@@ -75,6 +75,12 @@ class DistillConfig:
         max_val_frames: evaluate on at most this many val frames (evenly spread); None: all.
         executor / workers: where the labelling episodes run ("serial", "local" process pool, "ray"; the pairs
         are the same for every executor).
+        minority_weight: each training pair whose decision (lane, yield, stop) is not the most frequent one is
+            seen this many times per epoch (1: every pair once). The majority answer (route, go) covers two thirds
+            of the frames, and a model that leans on it misses the rarer yields and lane changes that matter most
+            in closed loop.
+        init_from: continue training this driving LM checkpoint directory (its tokenizer and weights; its
+            architecture replaces ``model``) instead of a new tokenizer and model.
     """
 
     train_per_type: int = 2
@@ -95,6 +101,8 @@ class DistillConfig:
     max_val_frames: int | None = None
     executor: str = "serial"
     workers: int = 1
+    minority_weight: int = 1
+    init_from: str | None = None
 
     def __post_init__(self):
         if self.stride < 1 or self.val_stride < 1:
@@ -102,8 +110,8 @@ class DistillConfig:
                              f"{self.val_stride}")
         if self.driver not in ("idm", "expert"):
             raise ValueError(f"DistillConfig.driver must be 'idm' or 'expert', got {self.driver!r}")
-        if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0:
-            raise ValueError("DistillConfig: epochs and batch_size must be >= 1 and lr > 0")
+        if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0 or self.minority_weight < 1:
+            raise ValueError("DistillConfig: epochs, batch_size and minority_weight must be >= 1 and lr > 0")
 
 
 # -- data -------------------------------------------------------------------------------------------------------
@@ -147,7 +155,7 @@ def pair_of(slow: DeliberativePlanner, obs) -> dict:
     """The (prompt, answer) pair of one observation: the deliberative planner's decision as the answer."""
     dec = slow.plan(obs)
     return {"scene_id": obs.scene_id, "scenario_type": obs.scenario_type, "frame": int(obs.frame),
-            "prompt": render_prompt(obs, slow.lane_target_offsets(obs)),
+            "prompt": render_prompt(obs, slow.lane_summaries(obs)),
             "answer": format_answer(answer_of_decision(dec)), "speed_factor": float(dec.speed_factor)}
 
 
@@ -217,20 +225,38 @@ def _sequences(tokenizer, pairs: list[dict]) -> tuple[list[list[int]], list[int]
     return ids, starts
 
 
+def epoch_items(pairs: list[dict], minority_weight: int) -> list[int]:
+    """Indices of the pairs one epoch trains on: every pair once, and each pair whose decision is not the most
+    frequent one ``minority_weight - 1`` more times."""
+    keys = [parse_answer(p["answer"]).decision for p in pairs]
+    top = max(set(keys), key=keys.count) if keys else None
+    return list(range(len(pairs))) + [i for i, k in enumerate(keys) if k != top] * (minority_weight - 1)
+
+
 def train_lm(cfg: DistillConfig, train_pairs: list[dict]):
     """Tokenizer + model trained on ``train_pairs``; returns (model, tokenizer, per-epoch losses)."""
     import torch
 
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
-    texts = [p["prompt"] for p in train_pairs] + [p["answer"] for p in train_pairs]
-    tokenizer = train_tokenizer(texts, cfg.model.vocab_size)
-    model = build_model(cfg.model, tokenizer, cfg.seed)
+    if cfg.init_from:
+        from asscg.llm.local_lm import LocalCausalLM
+
+        start = LocalCausalLM(cfg.init_from, threads=cfg.threads)
+        tokenizer, model = start.tokenizer, start.model
+        n_positions = int(model.config.n_positions)
+    else:
+        texts = [p["prompt"] for p in train_pairs] + [p["answer"] for p in train_pairs]
+        tokenizer = train_tokenizer(texts, cfg.model.vocab_size)
+        model = build_model(cfg.model, tokenizer, cfg.seed)
+        n_positions = cfg.model.n_positions
     ids, starts = _sequences(tokenizer, train_pairs)
+    order = epoch_items(train_pairs, cfg.minority_weight)
+    ids, starts = [ids[i] for i in order], [starts[i] for i in order]
     longest = max(len(x) for x in ids)
-    if longest > cfg.model.n_positions:
+    if longest > n_positions:
         raise ValueError(f"distill: a training sequence has {longest} tokens, the model's context is "
-                         f"{cfg.model.n_positions} (raise model.n_positions)")
+                         f"{n_positions} (raise model.n_positions)")
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     n_steps = cfg.epochs * math.ceil(len(ids) / cfg.batch_size)
     warm = max(1, int(cfg.warmup_frac * n_steps))
@@ -342,7 +368,10 @@ def distill(cfg: DistillConfig) -> dict:
     t_data = time.time() - t0
     model, tokenizer, losses = train_lm(cfg, train_pairs)
     t_train = time.time() - t0 - t_data
-    meta = {"distill_config": {**asdict(cfg), "model": config_dict(cfg.model)}, "prompt_version": PROMPT_VERSION,
+    model_cfg = config_dict(cfg.model)
+    if cfg.init_from:  # the architecture is the starting checkpoint's
+        model_cfg = json.loads((Path(cfg.init_from) / "asscg_driving_lm.json").read_text())["distill_config"]["model"]
+    meta = {"distill_config": {**asdict(cfg), "model": model_cfg}, "prompt_version": PROMPT_VERSION,
             "n_train_pairs": len(train_pairs), "n_val_pairs": len(val_pairs), "train_losses": losses,
             "data_s": t_data, "train_s": t_train}
     out = save_driving_lm(cfg.out, model, tokenizer, meta)

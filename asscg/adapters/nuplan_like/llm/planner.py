@@ -1,6 +1,7 @@
 """``LanguageSlowPlanner``: a language model as the nuplan_like slow planner.
 
-Per query: the available lane targets (the deliberative planner's own list), the prompt (``prompt.messages``),
+Per query: the available lane targets (the deliberative planner's own list) with their full-speed plan summaries
+under the slow stack's perception (``DeliberativePlanner.lane_summaries``), the prompt (``prompt.messages``),
 one chat completion from the backend (with the answer schema, its lane restricted to those targets, for backends
 that constrain their output), the parsed answer (``grammar.parse_answer``), and the decision the answer
 describes: the deliberative planner's own rollout of that manoeuvre key
@@ -62,9 +63,9 @@ class LanguageSlowPlanner:
         self.last = LanguageCall()
 
     def plan(self, obs) -> SlowDecision:
-        offsets = self.rollout.lane_target_offsets(obs)
-        targets = tuple(offsets)
-        msgs = messages(obs, offsets)
+        lanes = self.rollout.lane_summaries(obs)
+        targets = tuple(lanes)
+        msgs = messages(obs, lanes)
         call = LanguageCall(prompt=msgs[-1]["content"])
         self.last = call
         reply = self.backend.complete(msgs, answer_schema(targets))

@@ -11,8 +11,8 @@ route centreline (left +). Example::
     route 25m:+0 50m:+0 100m:+12 limit=13.4
     lights red s=23 d=0
     crosswalks s=31
-    lane route lead s=+23 v=8.1 rear s=-18 v=8.8
-    lane left lead none rear s=-19 v=17.5
+    lane route lead s=+23 v=8.1 rear s=-18 v=8.8 plan reach=61 end=7.9 risk=none
+    lane left lead none rear s=-19 v=17.5 plan reach=98 end=13.4 risk=close
     agents 9
     car s=+23 d=+0 v=8.1 h=+0
     ped s=+30 d=-5 v=1.2 h=+90
@@ -20,7 +20,12 @@ route centreline (left +). Example::
 ``targets`` lists the lane targets (:data:`~asscg.adapters.nuplan_like.fastslow.slow_planner.LANES`) available at
 this frame with their lateral offsets; each target's ``lane`` line names the nearest vehicle ahead of the ego
 (``lead``) and behind it (``rear``) within :data:`LANE_HALF_WIDTH_M` of that offset and :data:`AGENT_RANGE_M` of
-the ego, the gaps the planner's search weighs against each other. Agents are the :data:`MAX_AGENTS` nearest
+the ego, the gaps the planner's search weighs against each other, then the target's full-speed plan as the slow
+stack's own perception and prediction see it (:class:`~asscg.adapters.nuplan_like.fastslow.slow_planner.LaneSummary`:
+``plan reach`` [m] covered in 8 s, ``end`` speed at 8 s, ``risk`` none / close / unsafe; a ``yield`` plan the same
+way where crossing traffic occupies the lane). These are what the slow stack perceives (range noise, occlusion),
+not the noise-free observation the other lines render; the model still decides the lane, speed, yield and stop.
+Agents are the :data:`MAX_AGENTS` nearest
 within :data:`AGENT_RANGE_M`, nearest first (``car``: vehicle up to :data:`LONG_VEHICLE_M`, ``truck``: longer,
 ``ped``: pedestrian, ``cyc``: anything else), with their heading relative to the route's heading at their position.
 The scenario type is not in it: a slow planner reads the scene, not the benchmark's label of it.
@@ -32,6 +37,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from ..fastslow.slow_planner import RISKS, LaneSummary
 from ..world.observation import Observation, project_many
 
 MAX_AGENTS = 8
@@ -40,10 +46,10 @@ LIGHT_RANGE_M = 80.0
 CROSSWALK_RANGE_M = 60.0
 LONG_VEHICLE_M = 7.5
 LANE_HALF_WIDTH_M = 2.0
-PROMPT_VERSION = 3
+PROMPT_VERSION = 4
 """Bump when :func:`render_prompt` or the grammar change what they write: it keys the distillation data and a
 driving LM records the version it was trained on (1: the first line also named the scenario type; 2: without it;
-3: the targets' offsets and per-target lead and rear vehicles)."""
+3: the targets' offsets and per-target lead and rear vehicles; 4: each target's full-speed plan summary)."""
 ROUTE_LOOKAHEAD_M = (25.0, 50.0, 100.0)
 
 SYSTEM_PROMPT = (
@@ -52,7 +58,9 @@ SYSTEM_PROMPT = (
     'left / right = change lane), "speed_factor": fraction of the speed limit to aim for (0.05 to 1), '
     '"yield": true to yield to crossing traffic, "stop": true if the car must come to a stop within 8 s, '
     '"reason": a few words}. Units: metres, m/s, degrees; s = distance along the route ahead, d = offset to the '
-    "left of the route centreline.")
+    "left of the route centreline. Each lane line ends with that lane's full-speed plan as perception sees it: "
+    "the distance it reaches in 8 s, its speed at 8 s and its risk (none, close, unsafe); a yield plan likewise "
+    "where crossing traffic occupies the lane.")
 
 
 def _num(x: float) -> str:
@@ -88,16 +96,29 @@ def _gap(s: np.ndarray, v: np.ndarray, ahead: bool) -> str:
     return f"s={_signed(s[i])} v={_speed(v[i])}"
 
 
-def render_prompt(obs: Observation, targets: Mapping[str, float]) -> str:
+def _plan(summary: LaneSummary) -> str:
+    text = f"plan reach={_num(summary.reach_m)} end={_speed(summary.end_speed)} risk={summary.risk}"
+    if summary.yield_reach_m is not None:
+        text += f" yield reach={_num(summary.yield_reach_m)} end={_speed(summary.yield_end_speed)} " \
+                f"risk={summary.yield_risk}"
+    return text
+
+
+def render_prompt(obs: Observation, lanes: Mapping[str, LaneSummary]) -> str:
     """The prompt of ``obs`` (see the module docstring).
 
     Args:
-        targets: the lane targets available at this frame, in the planner's order (``route`` first), each with
-            its lateral offset from the route centreline [m] (``DeliberativePlanner.lane_target_offsets``).
+        lanes: the lane targets available at this frame, in the planner's order (``route`` first), each with its
+            :class:`LaneSummary` (``DeliberativePlanner.lane_summaries(obs)``).
     """
-    if not isinstance(targets, Mapping):
-        raise TypeError("render_prompt: targets must map each lane target to its offset [m], e.g. "
-                        "DeliberativePlanner.lane_target_offsets(obs)")
+    if not isinstance(lanes, Mapping) or not all(isinstance(v, LaneSummary) for v in lanes.values()):
+        raise TypeError("render_prompt: lanes must map each lane target to its LaneSummary, e.g. "
+                        "DeliberativePlanner.lane_summaries(obs)")
+    bad = [f"{name}: {v.risk!r}" for name, v in lanes.items() if v.risk not in RISKS
+           or (v.yield_risk is not None and v.yield_risk not in RISKS)]
+    if bad:
+        raise ValueError(f"render_prompt: lane risk must be one of {RISKS}; got {', '.join(bad)}")
+    targets = {name: v.offset_m for name, v in lanes.items()}
     rs, rxy, rh = obs.route_s, obs.route_xy, obs.route_heading
     ego = obs.ego
     s0, d0, _ = project_many(rxy, rs, np.asarray(ego.rear_xy, np.float64)[None])
@@ -150,12 +171,12 @@ def render_prompt(obs: Observation, targets: Mapping[str, float]) -> str:
         for name, off in targets.items():
             inside = vehicle & (np.abs(a_d - off) < LANE_HALF_WIDTH_M)
             gaps[name] = (_gap(rel_s[inside], speed[inside], True), _gap(rel_s[inside], speed[inside], False))
-    lines += [f"lane {name} lead {lead} rear {rear}" for name, (lead, rear) in gaps.items()]
+    lines += [f"lane {name} lead {lead} rear {rear} {_plan(lanes[name])}" for name, (lead, rear) in gaps.items()]
     lines.append(f"agents {len(rows)}")
     lines += rows
     return "\n".join(lines)
 
 
-def messages(obs: Observation, targets: Mapping[str, float]) -> list[dict]:
+def messages(obs: Observation, lanes: Mapping[str, LaneSummary]) -> list[dict]:
     """The chat messages of one query: the system prompt (task and grammar) and the scene."""
-    return [{"role": "system", "content": SYSTEM_PROMPT}, {"role": "user", "content": render_prompt(obs, targets)}]
+    return [{"role": "system", "content": SYSTEM_PROMPT}, {"role": "user", "content": render_prompt(obs, lanes)}]
