@@ -13,6 +13,8 @@ benchmark:
     fast_epochs: 60
     slow_epochs: 40
     head: mlp
+    slow_kind: vit         # the end-to-end ViT slow branch the full-preset figures were made with (perceive_plan
+                           # has run at the quick preset only)
     navhard_fraction: 0.33
     consistency_cue: false
 gate: {backbone: mlp, d_model: 64, n_layers: 2, head_size: 16, use_buffer: false, use_dt: false, cue_mlp_dim: 24,

@@ -3,13 +3,15 @@
 # gate.GATE_CONFIG, gate.rl_config, train_gate_sl); each line says why it differs from the core default.
 benchmark:
   name: navsim_like
-  options:  # NavsimLikeOptions (asscg/adapters/navsim_like/options.py); these are its defaults, spelled out
+  options:  # NavsimLikeOptions (asscg/adapters/navsim_like/options.py); its defaults spelled out, but slow_kind
     train_seeds: 6         # navtrain 14 types x 6 rollouts x 10 snapshots (the branches' training split)
     val_seeds: 2           # navval: the gate's training split (scenes the branches never saw)
     test_seeds: 2
     fast_epochs: 30
     slow_epochs: 30
     head: mlp              # the truncated-diffusion head lost 10 PDMS at this scale (docs/navsim_like.md)
+    slow_kind: perceive_plan  # (not the options' default, vit) a slow branch of another kind: learned BEV perception
+                              # + PDM-Closed on what it perceived; chosen on navval (docs/navsim_like.md, issue 16)
     navhard_fraction: 0.33
     consistency_cue: false # measured: it did not help the gate
 # One decision per scene: no buffer and no dt (there is nothing between scenes to reuse or age); a plain MLP

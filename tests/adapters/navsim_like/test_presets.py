@@ -36,6 +36,7 @@ def test_quick_preset_is_todays_settings():
     cfg = load_config(PipelineConfig, "configs/navsim_like/quick.yaml")
     o = options("quick")
     assert (o.train_seeds, o.val_seeds, o.test_seeds, o.fast_epochs, o.slow_epochs, o.head) == (6, 2, 2, 30, 30, "mlp")
+    assert o.slow_kind == "perceive_plan" and options("full").slow_kind == "vit"
     g = cfg.gate
     assert (g.backbone, g.d_model, g.n_layers, g.use_buffer, g.use_dt, g.cue_mlp_dim, g.cue_mlp_width) == \
         ("mlp", 64, 2, False, False, 24, 256)
