@@ -23,8 +23,8 @@ right, the search handles interaction and rules that an imitation ViT gets wrong
 scenario types or to the gate.
 
 Training (``train_perception``): the perception net alone, supervised by each navtrain scene's true agents and
-light states at t0 (focal objectness over the grid, L1 on the box and motion of positive cells, cross-entropy on
-kind and light state); the planner has no parameters.
+light states at t0 (CenterNet's penalty-reduced focal loss on an objectness heatmap over the grid, L1 on the box
+and motion of the centre cells, cross-entropy on kind and light state); the planner has no parameters.
 """
 
 from __future__ import annotations
