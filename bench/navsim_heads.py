@@ -14,10 +14,9 @@ import torch
 
 from asscg.adapters.navsim_like.adapter import NavsimLikeBenchmark
 from asscg.adapters.navsim_like.camera import CameraConfig, Renderer
-from asscg.adapters.navsim_like.models import to_tensor
 from asscg.adapters.navsim_like.options import NavsimLikeOptions
 from asscg.adapters.navsim_like.store import SceneStore
-from asscg.adapters.navsim_like.train_branch import branch_inputs, load_branch, train_branch
+from asscg.adapters.navsim_like.train_branch import load_branch, run_branch, train_branch
 from asscg.core.io import atomic_write_json
 
 
@@ -27,9 +26,7 @@ def score_branch(bench, model, scenes):
     for sc in scenes:
         scene = bench.load(sc)
         t0 = time.perf_counter()
-        with torch.inference_mode():
-            images, status = branch_inputs(scene, model.cfg, r)
-            poses = model(to_tensor(images)[None], torch.from_numpy(status)[None])[0][0].double().numpy()
+        poses = run_branch(model, r, scene)[0]
         lat.append(time.perf_counter() - t0)
         res = bench.score(scene, poses)
         rows.append({"score": res.score, **res.components})

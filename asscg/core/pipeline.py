@@ -43,7 +43,7 @@ from .stages import (BEHAVIOUR_KEYS, INIT_KEYS, RL_KEYS, RL_ONLY_BEHAVIOUR_KEYS,
                      StageBook)
 from .suite import make_adapter, make_suite, resolved_options
 from .tasks import EpisodeTask, GroupTask, PolicySpec, SuiteRef, load_gate, run_group_task, run_task, save_gate
-from .train.rl import RLConfig, train_rl
+from .train.rl import RL_ALGOS, RLConfig, train_rl
 from .train.sft import SFTConfig, best_schedule_labels, train_sft
 
 log = logging.getLogger("asscg")
@@ -114,7 +114,7 @@ class TrainConfig:
     def __post_init__(self):
         for field_name in ("algos", "rl_only"):
             for algo in getattr(self, field_name):
-                if algo not in ("grpo", "ppo"):
+                if algo not in RL_ALGOS:
                     raise ValueError(f"train.{field_name}: unknown algorithm {algo!r}; expected grpo or ppo")
         if self.rounds < 1:
             raise ValueError(f"train.rounds must be >= 1, got {self.rounds}")
@@ -512,6 +512,11 @@ def _rl_row(algo: str, base: str) -> str:
     return f"sft_{algo}" if base == "sft" else algo
 
 
+def _row_keys(row: str) -> tuple[str, ...]:
+    """The stage keys a learned row's gate was made under: SFT, RL after SFT (sft_<algo>), RL only (<algo>)."""
+    return SFT_KEYS if row == "sft" else RL_ONLY_KEYS if row in RL_ALGOS else RL_KEYS
+
+
 def _start_gate(run: Run, base: str, seed: int) -> Path:
     """The gate round 0 starts from: the seed's SFT gate, or an untrained gate of the seed (made here once, a
     stage of its own)."""
@@ -642,7 +647,7 @@ def evaluate(run: Run, *, split: str | None = None, policies: Sequence[str] | No
         book = StageBook(run.models_dir.parent, stage_config(run.cfg, run.assets), defaults=_STAGE_DEFAULTS)
         for _, stem in stems:  # fail here, with the mismatch named, rather than inside a worker
             check_gate(run, stem)
-            book.check(stem.name, SFT_KEYS if row == "sft" else RL_ONLY_KEYS if row in ("grpo", "ppo") else RL_KEYS)
+            book.check(stem.name, _row_keys(row))
         tasks = [make_task(PolicySpec("learned", row, checkpoint=str(stem), allowed_actions=run.cfg.train.allowed_actions),
                           sc, seed=0, rollout=seed, save=row) for seed, stem in stems for sc in scenes]
         eps = run.run_cached(tasks, f"eval {row}")

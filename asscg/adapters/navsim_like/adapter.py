@@ -16,7 +16,7 @@ from .planners import pdm_closed
 from .scene import HISTORY_IDX, Scene
 from .simulate import check_poses
 from .store import SceneStore
-from .train_branch import branch_inputs, load_branch, load_slow_branch, status_vector
+from .train_branch import load_branch, load_slow_branch, run_branch, status_vector
 
 STATUS_DIM = 8
 TRAJ_DIM = 24
@@ -117,12 +117,6 @@ class NavsimAdapter:
         return TRAJ_DIM + STATUS_DIM + CONSISTENCY_DIM * self.consistency
 
     @torch.inference_mode()
-    def _run(self, model, renderer, scene):
-        images, status = branch_inputs(scene, model.cfg, renderer)
-        poses, tokens = model(to_tensor(images)[None], torch.from_numpy(status)[None])
-        return poses[0].double().numpy(), tokens[0].numpy()
-
-    @torch.inference_mode()
     def plan_consistency(self, scene: Scene, poses: np.ndarray) -> float:
         """Mean distance [m] between ``poses`` (the fast plan at t0) and the fast plan from the history frame
         0.5 s earlier, moved into the t0 frame; pose k + 1 of the earlier plan and pose k of the current one
@@ -138,7 +132,7 @@ class NavsimAdapter:
         return float(np.linalg.norm(prev_xy[1:] - np.asarray(poses)[:-1, :2], axis=1).mean())
 
     def run_fast(self, scene: Scene):
-        poses, tokens = self._run(self.fast, self.r_fast, scene)
+        poses, tokens = run_branch(self.fast, self.r_fast, scene)
         parts = [(poses / POSE_SCALE.numpy()).reshape(-1), scene.ego_status()]
         if self.consistency:
             parts.append([np.log1p(self.plan_consistency(scene, poses))])

@@ -402,13 +402,11 @@ def train_perception(scenes, out_dir, *, epochs: int, batch_size: int = 16, lr: 
     final checkpoint stem ``out_dir/<stem_name>`` (resumable like ``train_branch.train_branch``)."""
     from pathlib import Path
 
-    from asscg.core.checkpoint import read_checkpoint_meta
-
-    from .train_branch import fit_epochs
+    from .train_branch import fit_epochs, trained
 
     out = Path(out_dir)
     final = out / stem_name
-    if final.with_suffix(".json").exists() and read_checkpoint_meta(final).get("epochs_done", 0) >= epochs:
+    if trained(final, epochs):
         return final
     torch.manual_seed(seed)
     net = PerceptionNet()

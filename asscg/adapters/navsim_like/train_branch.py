@@ -63,13 +63,18 @@ class ViTSlowBranch:
         self.model = model
         self.renderer = Renderer(CameraConfig(model.cfg.img_w, model.cfg.img_h))
 
-    @torch.inference_mode()
     def plan(self, scene: Scene) -> np.ndarray:
-        from .models import to_tensor
+        return run_branch(self.model, self.renderer, scene)[0]
 
-        images, status = branch_inputs(scene, self.model.cfg, self.renderer)
-        poses, _ = self.model(to_tensor(images)[None], torch.from_numpy(status)[None])
-        return poses[0].double().numpy()
+
+@torch.inference_mode()
+def run_branch(model: Branch, renderer: Renderer, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """One end-to-end branch on one scene: (poses [8, 3] float64, tokens [N, D])."""
+    from .models import to_tensor
+
+    images, status = branch_inputs(scene, model.cfg, renderer)
+    poses, tokens = model(to_tensor(images)[None], torch.from_numpy(status)[None])
+    return poses[0].double().numpy(), tokens[0].numpy()
 
 
 def slow_kind_of(stem: str | Path) -> str:
@@ -96,7 +101,7 @@ def train_branch(name: str, scenes: Sequence[Scene], out_dir: str | Path, *, epo
     out = Path(out_dir)
     stem_name = stem_name or name
     final = out / stem_name
-    if final.with_suffix(".json").exists() and read_checkpoint_meta(final).get("epochs_done", 0) >= epochs:
+    if trained(final, epochs):
         return final
     torch.manual_seed(seed)
     model = build_branch(name, head)
@@ -114,6 +119,11 @@ def train_branch(name: str, scenes: Sequence[Scene], out_dir: str | Path, *, epo
 
     return fit_epochs(model, len(scenes), batch_loss, out, stem_name, epochs=epochs, batch_size=batch_size, lr=lr,
                       seed=seed, progress=progress, desc=f"train {name}", expected=_expected(model))
+
+
+def trained(stem: Path, epochs: int) -> bool:
+    """Whether the final checkpoint ``stem`` exists with at least ``epochs`` epochs done."""
+    return stem.with_suffix(".json").exists() and read_checkpoint_meta(stem).get("epochs_done", 0) >= epochs
 
 
 def fit_epochs(model: torch.nn.Module, n_items: int, batch_loss, out: Path, stem_name: str, *, epochs: int,

@@ -155,6 +155,10 @@ def explained_variance(pred: np.ndarray, target: np.ndarray) -> float:
 # ---------------------------------------------------------------------------------------------------------------
 
 
+RL_ALGOS = ("grpo", "ppo")
+"""The offline RL algorithms (``RLConfig.algo``)."""
+
+
 @dataclass(frozen=True)
 class RLConfig:
     """Offline-RL hyper-parameters (paper defaults).
@@ -204,7 +208,7 @@ class RLConfig:
     seed: int = 0
 
     def __post_init__(self):
-        if self.algo not in ("grpo", "ppo"):
+        if self.algo not in RL_ALGOS:
             raise ValueError(f"RLConfig.algo must be 'grpo' or 'ppo', got {self.algo!r}")
         if self.advantage not in ("return_to_go", "outcome"):
             raise ValueError(f"RLConfig.advantage must be 'return_to_go' or 'outcome', got {self.advantage!r}")

@@ -125,7 +125,7 @@ def test_inputs_are_two_stitched_frames_and_the_net_checks_their_size():
 
 def test_a_cell_looks_up_the_image_where_its_object_is_drawn():
     """The calibrated projection of a box's centre column lands on the box's pixels (vehicle colour) in the
-    front, the left and the right camera, and moves with the box between the two frames."""
+    front, the left and the right camera, and in each of the two frames where the box was at that time."""
     from asscg.adapters.navsim_like.camera import Renderer
 
     r = Renderer(PERCEPTION.camera())
@@ -137,11 +137,17 @@ def test_a_cell_looks_up_the_image_where_its_object_is_drawn():
         u, v = (int(round(a)) for a in uv[0])
         b, g_, rr = (int(q) for q in img[v, u])
         assert b > rr and b > 90 and abs(g_ - 80) < 60, (xy, img[v, u])  # the vehicle's blue-ish BGR shade
+    # a car moving at 6 m/s is at x = 17 m at t0 - 0.5 s and at 20 m at t0: each frame's lookup of the cell that
+    # holds it then lands on its pixels, and the lookups of the two positions differ
     moving = make_scene([{"xy0": (20.0, 0.0), "v": (6.0, 0.0)}], speed=0.0)
     x = perception_inputs(moving)
-    now, before = (r.project(moving, np.array([[20.0 + dx, 0.0, 0.8]]), k)[0][0, 0] for dx, k in ((0, 15), (0, 10)))
-    assert now == before  # the ego stands still: the same ground point projects to the same pixel at both times
-    assert x.images.shape[0] == 2
+    uv = []
+    for frame, (step, at) in enumerate(((10, 17.0), (15, 20.0))):
+        (u, v), = r.project(moving, np.array([[at, 0.0, 0.8]]), step)[0]
+        b, g_, rr = (int(q) for q in x.images[frame][int(round(v)), int(round(u))])
+        assert b > rr and b > 90 and abs(g_ - 80) < 60, (step, x.images[frame][int(round(v)), int(round(u))])
+        uv.append((u, v))
+    assert uv[0] != uv[1]
 
 
 def test_training_lowers_the_loss_resumes_and_loads_into_the_branch(tmp_path):

@@ -369,8 +369,10 @@ def distill(cfg: DistillConfig) -> dict:
     model, tokenizer, losses = train_lm(cfg, train_pairs)
     t_train = time.time() - t0 - t_data
     model_cfg = config_dict(cfg.model)
-    if cfg.init_from:  # the architecture is the starting checkpoint's
-        model_cfg = json.loads((Path(cfg.init_from) / "asscg_driving_lm.json").read_text())["distill_config"]["model"]
+    if cfg.init_from:  # the architecture is the starting checkpoint's, read from the model it trained
+        c = model.config
+        model_cfg = {"n_embd": c.n_embd, "n_head": c.n_head, "n_layer": c.n_layer, "n_positions": c.n_positions,
+                     "vocab_size": c.vocab_size}
     meta = {"distill_config": {**asdict(cfg), "model": model_cfg}, "prompt_version": PROMPT_VERSION,
             "n_train_pairs": len(train_pairs), "n_val_pairs": len(val_pairs), "train_losses": losses,
             "data_s": t_data, "train_s": t_train}
